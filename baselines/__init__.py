@@ -1,0 +1,1 @@
+"""Agents and planners that run on stagegym environments (``stagegym.baselines``)."""

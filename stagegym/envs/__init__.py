@@ -1,0 +1,1 @@
+"""Environment classes; ``stagegym.envs.registry.ENVS`` lists every registered one."""

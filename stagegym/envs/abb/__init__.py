@@ -1,0 +1,5 @@
+"""The ABB YuMi single-arm desk tasks of the BODA paper: Tetris, Kit Assembly, Push a Ball."""
+
+from stagegym.envs.abb.tetris import TetrisEnv
+
+__all__ = ["TetrisEnv"]

@@ -1,0 +1,226 @@
+"""AbbDeskEnv: the single-arm ABB YuMi at a desk, shared by the Tetris, Kit Assembly and Push a Ball tasks."""
+
+from __future__ import annotations
+
+from abc import abstractmethod
+
+import mujoco
+import numpy as np
+from gymnasium import spaces
+from gymnasium.utils import EzPickle
+
+from stagegym.envs.abb.robot import FINGER_PADS, FINGER_TRAVEL, HOME_QPOS, ArmController, attach_arm
+from stagegym.envs.base import ObsMode, RewardType, StageEnv
+from stagegym.sim.assets import load_spec
+
+CONTROL_MODES: tuple[str, ...] = ("ee", "joint")
+PROP_CONTYPE, PROP_CONAFFINITY = 1, 3  # props collide with the world, each other and the arm
+
+
+def quat_yaw(quat: np.ndarray) -> float:
+    """Rotation about world z of a (w, x, y, z) quaternion."""
+    w, x, y, z = quat
+    return float(np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)))
+
+
+def yaw_quat(yaw: float) -> np.ndarray:
+    return np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
+
+
+def wrap_angle(a: float, period: float = 2 * np.pi) -> float:
+    """Wrap to [-period/2, period/2)."""
+    return float((a + period / 2) % period - period / 2)
+
+
+def add_target_marker(spec: mujoco.MjSpec, name: str, boxes: list[tuple[tuple[float, ...], tuple[float, ...]]], rgba) -> None:
+    """A mocap body of flat, non-colliding boxes drawn on the desk (a target outline or spot).
+
+    Being mocap, its pose is part of the physics state, so get_state/set_state carry it.
+    """
+    body = spec.worldbody.add_body(name=name, mocap=True, pos=[0.4, 0.0, 0.0])
+    for i, (pos, size) in enumerate(boxes):
+        body.add_geom(
+            name=f"{name}_{i}",
+            type=mujoco.mjtGeom.mjGEOM_BOX,
+            pos=list(pos),
+            size=list(size),
+            rgba=list(rgba),
+            contype=0,
+            conaffinity=0,
+            group=2,
+        )
+
+
+class AbbDeskEnv(StageEnv, EzPickle):
+    """The ABB YuMi single arm (IRB 14050 kinematics, parallel-jaw gripper) at a desk.
+
+    Action (``control="ee"``, default): Box(-1, 1, (5,)) = tool ``[dx, dy, dz, dyaw, grip]``;
+    each unit moves the tool target 2 cm / 0.12 rad per step; grip -1 open, +1 closed.
+    (``control="joint"``): Box(-1, 1, (8,)) = 7 joint target deltas (0.08 rad per unit) + grip.
+
+    State observation: arm joint positions (7) and velocities (7), jaw opening (1), tool position (3),
+    tool yaw as sin/cos (2), then the task's own terms (see the task class).
+    """
+
+    proprio_dim = 20
+
+    def __init__(
+        self,
+        *,
+        control: str = "ee",
+        obs_mode: ObsMode = "state",
+        depth: bool = False,
+        width: int = 64,
+        height: int = 64,
+        camera: str | None = None,
+        render_mode: str | None = None,
+        render_width: int = 256,
+        render_height: int = 256,
+        reward_type: RewardType = "sparse",
+    ) -> None:
+        if control not in CONTROL_MODES:
+            raise ValueError(f"{self.task.env_id}: control={control!r} is not one of {CONTROL_MODES}.")
+        self.control = control
+        EzPickle.__init__(
+            self,
+            control=control,
+            obs_mode=obs_mode,
+            depth=depth,
+            width=width,
+            height=height,
+            camera=camera,
+            render_mode=render_mode,
+            render_width=render_width,
+            render_height=render_height,
+            reward_type=reward_type,
+        )
+        super().__init__(
+            obs_mode=obs_mode,
+            depth=depth,
+            width=width,
+            height=height,
+            camera=camera,
+            render_mode=render_mode,
+            render_width=render_width,
+            render_height=render_height,
+            reward_type=reward_type,
+        )
+        self.arm = ArmController(self.model, self.data, control, 1.0 / self.task.control_hz)
+        self._pad_ids = np.array([self.model.geom(n).id for n in FINGER_PADS])
+        self._desk_id = self.model.geom("desk_top").id
+        self._bind_task()
+
+    # ---------------------------------------------------------------- task hooks
+    @abstractmethod
+    def _add_props(self, spec: mujoco.MjSpec) -> None:
+        """Add the task's objects and target markers to the scene spec."""
+
+    @abstractmethod
+    def _bind_task(self) -> None:
+        """Look up the task's model ids by name (called once after compiling)."""
+
+    @abstractmethod
+    def _reset_task(self, rng: np.random.Generator) -> None:
+        """Randomise the props and targets (qpos / mocap poses)."""
+
+    @abstractmethod
+    def _task_obs(self) -> np.ndarray: ...
+
+    task_obs_dim: int = 0
+
+    # ---------------------------------------------------------------- StageEnv hooks
+    def _build_model(self) -> mujoco.MjModel:
+        spec = load_spec("abb/desk.xml")
+        attach_arm(spec)
+        self._add_props(spec)
+        return spec.compile()
+
+    def _make_action_space(self) -> spaces.Box:
+        dim = 5 if self.control == "ee" else 8
+        return spaces.Box(-1.0, 1.0, shape=(dim,), dtype=np.float32)
+
+    def _state_dim(self) -> int:
+        return self.proprio_dim + self.task_obs_dim
+
+    def _reset_sim(self, rng: np.random.Generator) -> None:
+        h = self.arm.h
+        self.data.qpos[h.qpos] = HOME_QPOS + rng.uniform(-0.03, 0.03, size=7)
+        self.data.qpos[h.finger_qpos] = FINGER_TRAVEL
+        self._reset_task(rng)
+        mujoco.mj_forward(self.model, self.data)
+        self.arm.reset()
+
+    def _apply_action(self, action: np.ndarray) -> None:
+        self.arm.apply(action)
+
+    def _state_obs(self) -> np.ndarray:
+        arm = self.arm
+        yaw = arm.tcp_yaw()
+        proprio = np.concatenate(
+            [
+                self.data.qpos[arm.h.qpos],
+                self.data.qvel[arm.h.dof],
+                [arm.opening()],
+                self.data.site_xpos[arm.h.tcp],
+                [np.sin(yaw), np.cos(yaw)],
+            ]
+        )
+        return np.concatenate([proprio, self._task_obs()]).astype(np.float32)
+
+    def _extra_state(self) -> np.ndarray:
+        return np.concatenate([self.arm.extra_state(), self._task_extra_state()])
+
+    def _set_extra_state(self, extra: np.ndarray) -> None:
+        self.arm.set_extra_state(extra[:4])
+        self._set_task_extra_state(extra[4:])
+
+    def _task_extra_state(self) -> np.ndarray:
+        return np.zeros(0)
+
+    def _set_task_extra_state(self, extra: np.ndarray) -> None:
+        del extra
+
+    # ---------------------------------------------------------------- physical queries
+    def _touching(self, geoms_a: np.ndarray, geoms_b: np.ndarray) -> bool:
+        """Whether any geom of ``geoms_a`` is in contact with any geom of ``geoms_b``."""
+        n = self.data.ncon
+        if n == 0:
+            return False
+        g1 = self.data.contact.geom1[:n]
+        g2 = self.data.contact.geom2[:n]
+        a1, b1 = np.isin(g1, geoms_a), np.isin(g2, geoms_b)
+        a2, b2 = np.isin(g2, geoms_a), np.isin(g1, geoms_b)
+        return bool(np.any((a1 & b1) | (a2 & b2)))
+
+    def _grasped(self, geoms: np.ndarray) -> bool:
+        """A two-sided pinch: each jaw presses on the object with its inner face.
+
+        Both pads must touch the object with contact normals along the closing axis, so resting
+        the open jaws on top of an object, or pushing it with one finger, is not a grasp.
+        """
+        n = self.data.ncon
+        if n == 0:
+            return False
+        g1 = self.data.contact.geom1[:n]
+        g2 = self.data.contact.geom2[:n]
+        normals = self.data.contact.frame[:n, :3]
+        axis = self.data.site_xmat[self.arm.h.tcp].reshape(3, 3)[:, 0]
+        side = np.abs(normals @ axis) > 0.7
+        obj = np.isin(g1, geoms) | np.isin(g2, geoms)
+        sides = side & obj
+        return bool(np.any(sides & ((g1 == self._pad_ids[0]) | (g2 == self._pad_ids[0])))) and bool(
+            np.any(sides & ((g1 == self._pad_ids[1]) | (g2 == self._pad_ids[1])))
+        )
+
+    def _on_desk(self, geoms: np.ndarray) -> bool:
+        return self._touching(np.array([self._desk_id]), geoms)
+
+    def _body_geoms(self, body: str) -> np.ndarray:
+        bid = self.model.body(body).id
+        return np.flatnonzero(self.model.geom_bodyid == bid)
+
+    def expert(self, noise: float = 0.0, mistake: str | None = None, seed: int | None = None):
+        """A scripted expert for this task; see the task's ``Expert`` class for the mistake modes."""
+        return self.Expert(self, noise=noise, mistake=mistake, seed=seed)
+
+    Expert: type

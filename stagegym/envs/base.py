@@ -1,0 +1,332 @@
+"""StageEnv: the Gymnasium base class of every stagegym environment.
+
+A StageEnv owns one MuJoCo model and data, steps the physics, keeps the ground-truth stage
+progress of its task, builds observations in the requested mode and guards against bad input and
+diverging physics. Robot families (``envs/abb``, ...) subclass it to add a robot and a controller;
+tasks subclass those to add props, randomisation, stage predicates and a scripted expert.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from typing import Any, ClassVar, Literal
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+from gymnasium import spaces
+
+from stagegym.sim.render import CameraRenderer
+from stagegym.sim.state import get_physics_state, physics_state_size, set_physics_state
+from stagegym.spec import TaskSpec
+
+ObsMode = Literal["state", "pixels", "pixels+state"]
+RewardType = Literal["sparse", "dense"]
+OBS_MODES: tuple[str, ...] = ("state", "pixels", "pixels+state")
+REWARD_TYPES: tuple[str, ...] = ("sparse", "dense")
+
+
+class StageEnv(gym.Env, ABC):
+    """Base class: physics stepping, stage tracking, observations, guards, state save/restore.
+
+    Subclasses implement the ``_build_model``, ``_reset_sim``, ``_apply_action``, ``_state_obs``,
+    ``_stage_predicate`` and ``_stage_progress`` hooks, and may carry extra (non-physics) state
+    through ``_extra_state`` / ``_set_extra_state`` so that :meth:`get_state` stays exact.
+
+    Rewards (``reward_type``):
+        * ``"sparse"``: +1 on the step a stage is completed, else 0. The return of an episode is the
+          number of stages completed.
+        * ``"dense"``: potential-based shaping ``Phi(s') - Phi(s)`` with
+          ``Phi = (stages done + progress of the current stage) / num_stages`` in ``[0, 1]``;
+          the return of an episode is ``Phi(final) - Phi(initial)``, so shaping cannot change which
+          policy is optimal. The potential is reported as ``info["potential"]``.
+
+    Ground truth in ``info`` (for evaluation and oracles; learned rewards never read it):
+        ``stage`` (int, stages done in order), ``stages_done`` (bool array),
+        ``stage_completed`` (index completed on this step or -1), ``is_success`` (bool),
+        ``sim_unstable`` (bool).
+    """
+
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 20}
+    task: ClassVar[TaskSpec]
+    frame_skip: ClassVar[int] = 25
+
+    def __init__(
+        self,
+        *,
+        obs_mode: ObsMode = "state",
+        depth: bool = False,
+        width: int = 64,
+        height: int = 64,
+        camera: str | None = None,
+        render_mode: str | None = None,
+        render_width: int = 256,
+        render_height: int = 256,
+        reward_type: RewardType = "sparse",
+    ) -> None:
+        env_id = self.task.env_id
+        if obs_mode not in OBS_MODES:
+            raise ValueError(f"{env_id}: obs_mode={obs_mode!r} is not one of {OBS_MODES}.")
+        if reward_type not in REWARD_TYPES:
+            raise ValueError(f"{env_id}: reward_type={reward_type!r} is not one of {REWARD_TYPES}.")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"{env_id}: render_mode={render_mode!r} is not supported; use one of "
+                f"{self.metadata['render_modes']} or None."
+            )
+        if depth and obs_mode == "state":
+            raise ValueError(f"{env_id}: depth=True needs a pixel observation; use obs_mode='pixels' or 'pixels+state'.")
+        for label, value in (("width", width), ("height", height), ("render_width", render_width), ("render_height", render_height)):
+            if not isinstance(value, (int, np.integer)) or not 16 <= int(value) <= 1024:
+                raise ValueError(f"{env_id}: {label}={value!r} must be an integer between 16 and 1024.")
+        camera = camera if camera is not None else self.task.cameras[0]
+        if camera not in self.task.cameras:
+            raise ValueError(f"{env_id}: camera={camera!r} is not one of {self.task.cameras}.")
+
+        self.obs_mode = obs_mode
+        self.depth = bool(depth)
+        self.width, self.height = int(width), int(height)
+        self.camera = camera
+        self.render_mode = render_mode
+        self.render_width, self.render_height = int(render_width), int(render_height)
+        self.reward_type = reward_type
+
+        self.model = self._build_model()
+        self.model.vis.global_.offwidth = max(self.model.vis.global_.offwidth, self.width, self.render_width)
+        self.model.vis.global_.offheight = max(self.model.vis.global_.offheight, self.height, self.render_height)
+        self.data = mujoco.MjData(self.model)
+        self.metadata = {**self.metadata, "render_fps": int(round(self.task.control_hz))}
+        self._physics_size = physics_state_size(self.model)
+
+        self._obs_renderer = CameraRenderer(self.model, camera, self.width, self.height, shadows=False)
+        self._render_renderer = CameraRenderer(
+            self.model, self.task.presentation_camera, self.render_width, self.render_height, shadows=True
+        )
+
+        self.action_space = self._make_action_space()
+        self.observation_space = self._make_observation_space()
+
+        n = self.task.num_stages
+        self._stages_done = np.zeros(n, dtype=bool)
+        self._elapsed = 0
+        self._needs_reset = True
+        self._potential = 0.0
+        self._bad_qacc_count = 0
+
+    # ------------------------------------------------------------------ hooks for subclasses
+    @abstractmethod
+    def _build_model(self) -> mujoco.MjModel:
+        """Compose and compile the model (robot + scene + props)."""
+
+    @abstractmethod
+    def _make_action_space(self) -> spaces.Box: ...
+
+    @abstractmethod
+    def _state_dim(self) -> int: ...
+
+    @abstractmethod
+    def _reset_sim(self, rng: np.random.Generator) -> None:
+        """Put ``self.data`` in a randomised initial state (after ``mj_resetData``)."""
+
+    @abstractmethod
+    def _apply_action(self, action: np.ndarray) -> None:
+        """Turn a validated, clipped action into actuator controls."""
+
+    @abstractmethod
+    def _state_obs(self) -> np.ndarray:
+        """Low-dimensional observation, float32, fresh array."""
+
+    @abstractmethod
+    def _stage_predicate(self, stage: int) -> bool:
+        """Whether stage ``stage`` is physically achieved in the current state."""
+
+    @abstractmethod
+    def _stage_progress(self, stage: int) -> float:
+        """Shaping term in [0, 1) for the stage being worked on."""
+
+    def _after_physics(self) -> None:
+        """Called after each control step's physics, before stage checks (e.g. to latch events)."""
+
+    def _extra_state(self) -> np.ndarray:
+        """Non-physics state that influences future steps (controller targets, latched events)."""
+        return np.zeros(0)
+
+    def _set_extra_state(self, extra: np.ndarray) -> None:
+        del extra
+
+    # ------------------------------------------------------------------ spaces
+    def _make_observation_space(self) -> spaces.Space:
+        state = spaces.Box(-np.inf, np.inf, shape=(self._state_dim(),), dtype=np.float32)
+        pixels = spaces.Box(0, 255, shape=(self.height, self.width, 3), dtype=np.uint8)
+        depth = spaces.Box(0.0, np.inf, shape=(self.height, self.width, 1), dtype=np.float32)
+        if self.obs_mode == "state":
+            return state
+        if self.obs_mode == "pixels" and not self.depth:
+            return pixels
+        parts: dict[str, spaces.Space] = {"pixels": pixels}
+        if self.depth:
+            parts["depth"] = depth
+        if self.obs_mode == "pixels+state":
+            parts["state"] = state
+        return spaces.Dict(parts)
+
+    # ------------------------------------------------------------------ gymnasium API
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        if options:
+            raise ValueError(f"{self.task.env_id}: reset() takes no options, got {sorted(options)}.")
+        mujoco.mj_resetData(self.model, self.data)
+        self._reset_sim(self.np_random)
+        mujoco.mj_forward(self.model, self.data)
+        self._stages_done[:] = False
+        self._elapsed = 0
+        self._needs_reset = False
+        self._bad_qacc_count = int(self.data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number)
+        self._potential = self._compute_potential()
+        return self._get_obs(), self._info(-1, unstable=False)
+
+    def step(self, action):
+        if self._needs_reset:
+            raise RuntimeError(f"{self.task.env_id}: call reset() before step() (and again after an episode ends).")
+        action = self._check_action(action)
+        self._apply_action(action)
+        mujoco.mj_step(self.model, self.data, nstep=self.frame_skip)
+        mujoco.mj_forward(self.model, self.data)
+        self._elapsed += 1
+
+        unstable = self._physics_diverged()
+        completed = -1
+        if not unstable:
+            self._after_physics()
+            k = self.stage
+            if k < self.task.num_stages and self._stage_predicate(k):
+                self._stages_done[k] = True
+                completed = k
+
+        potential = self._compute_potential() if not unstable else self._potential
+        if self.reward_type == "sparse":
+            reward = 1.0 if completed >= 0 else 0.0
+        else:
+            reward = potential - self._potential
+        self._potential = potential
+
+        terminated = bool(self._stages_done.all())
+        truncated = unstable
+        if terminated or truncated:
+            self._needs_reset = True
+        obs = self._get_obs()
+        return obs, float(reward), terminated, truncated, self._info(completed, unstable=unstable)
+
+    def render(self) -> np.ndarray | None:
+        if self.render_mode is None:
+            gym.logger.warn(
+                f"{self.task.env_id}: render() called without a render_mode; pass render_mode='rgb_array' to make()."
+            )
+            return None
+        return self._render_renderer.rgb(self.data)
+
+    def close(self) -> None:
+        self._obs_renderer.close()
+        self._render_renderer.close()
+
+    # ------------------------------------------------------------------ ground truth and state
+    @property
+    def stage(self) -> int:
+        """Number of stages done, in order (== index of the stage being worked on)."""
+        return int(self._stages_done.sum())
+
+    def _compute_potential(self) -> float:
+        k = self.stage
+        n = self.task.num_stages
+        if k >= n:
+            return 1.0
+        progress = float(np.clip(self._stage_progress(k), 0.0, 0.999))
+        return (k + progress) / n
+
+    def _info(self, completed: int, *, unstable: bool) -> dict[str, Any]:
+        return {
+            "stage": self.stage,
+            "stages_done": self._stages_done.copy(),
+            "stage_completed": int(completed),
+            "is_success": bool(self._stages_done.all()),
+            "potential": float(self._potential),
+            "sim_unstable": bool(unstable),
+        }
+
+    def get_state(self) -> np.ndarray:
+        """Flat float64 snapshot of everything that determines the future: physics, stage progress,
+        step count and controller/task memory. :meth:`set_state` restores it exactly."""
+        return np.concatenate(
+            [
+                get_physics_state(self.model, self.data),
+                self._stages_done.astype(np.float64),
+                [float(self._elapsed), float(self._potential)],
+                np.asarray(self._extra_state(), dtype=np.float64),
+            ]
+        )
+
+    def set_state(self, state: np.ndarray) -> None:
+        state = np.asarray(state, dtype=np.float64)
+        expected = self.get_state().shape
+        if state.shape != expected:
+            raise ValueError(
+                f"{self.task.env_id}: set_state expects a flat array of shape {expected} from get_state() "
+                f"of the same env and kwargs; got shape {state.shape}."
+            )
+        n, p = self.task.num_stages, self._physics_size
+        set_physics_state(self.model, self.data, state[:p])
+        self._stages_done[:] = state[p : p + n] > 0.5
+        self._elapsed = int(state[p + n])
+        self._potential = float(state[p + n + 1])
+        self._set_extra_state(state[p + n + 2 :])
+        self._needs_reset = bool(self._stages_done.all())
+        self._bad_qacc_count = int(self.data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number)
+
+    # ------------------------------------------------------------------ internals
+    def _check_action(self, action: Any) -> np.ndarray:
+        space = self.action_space
+        try:
+            arr = np.asarray(action)
+        except Exception as exc:  # noqa: BLE001
+            raise ValueError(f"{self.task.env_id}: action must be an array of shape {space.shape}; got {action!r}.") from exc
+        if arr.dtype.kind not in "fiu":
+            raise ValueError(
+                f"{self.task.env_id}: action must be a real-valued float array of shape {space.shape} "
+                f"(e.g. np.float32) in [{space.low.min():g}, {space.high.max():g}]; got dtype {arr.dtype}."
+            )
+        if arr.shape != space.shape:
+            raise ValueError(
+                f"{self.task.env_id}: action must have shape {space.shape} (see env.action_space); got shape {arr.shape}."
+            )
+        arr = arr.astype(np.float64)
+        bad = ~np.isfinite(arr)
+        if bad.any():
+            raise ValueError(
+                f"{self.task.env_id}: action contains NaN or inf at index {np.flatnonzero(bad).tolist()}; "
+                "actions must be finite (out-of-range finite values are clipped)."
+            )
+        return np.clip(arr, space.low, space.high)
+
+    def _physics_diverged(self) -> bool:
+        count = int(self.data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number)
+        diverged = count > self._bad_qacc_count
+        self._bad_qacc_count = count
+        if not diverged:
+            diverged = not (np.isfinite(self.data.qpos).all() and np.isfinite(self.data.qvel).all())
+        return diverged
+
+    def _get_obs(self):
+        if self.obs_mode == "state":
+            return self._state_obs()
+        if self.depth:
+            rgb, depth = self._obs_renderer.rgb_depth(self.data)
+        else:
+            rgb, depth = self._obs_renderer.rgb(self.data), None
+        if self.obs_mode == "pixels" and depth is None:
+            return rgb
+        obs: dict[str, np.ndarray] = {"pixels": rgb}
+        if depth is not None:
+            obs["depth"] = depth
+        if self.obs_mode == "pixels+state":
+            obs["state"] = self._state_obs()
+        return obs

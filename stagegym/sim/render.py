@@ -1,0 +1,70 @@
+"""Offscreen camera rendering on top of :class:`mujoco.Renderer`."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+from stagegym._gl import INSTALL_HINT
+
+
+class CameraRenderer:
+    """Renders one named camera of a model at a fixed size, RGB and optionally depth.
+
+    ``shadows=False`` (the default for observation cameras) switches off shadows and reflections,
+    which dominate the cost of CPU rendering. The GL context is created on first use, so an env
+    that never renders never needs a GL backend, and each subprocess of a vector env makes its own.
+    """
+
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        camera: str,
+        width: int,
+        height: int,
+        *,
+        shadows: bool = False,
+    ) -> None:
+        if model.camera(camera).id < 0:  # pragma: no cover - model.camera raises KeyError first
+            raise KeyError(camera)
+        self.model = model
+        self.camera = camera
+        self.width = int(width)
+        self.height = int(height)
+        self.shadows = shadows
+        self._renderer: mujoco.Renderer | None = None
+
+    def _ensure(self) -> mujoco.Renderer:
+        if self._renderer is None:
+            try:
+                renderer = mujoco.Renderer(self.model, height=self.height, width=self.width)
+            except Exception as exc:  # noqa: BLE001 - any GL failure gets the same advice
+                raise RuntimeError(f"Could not create an offscreen OpenGL context: {exc}. {INSTALL_HINT}") from exc
+            flags = renderer.scene.flags
+            flags[mujoco.mjtRndFlag.mjRND_SHADOW] = int(self.shadows)
+            flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = int(self.shadows)
+            self._renderer = renderer
+        return self._renderer
+
+    def rgb(self, data: mujoco.MjData) -> np.ndarray:
+        """Return a fresh ``(H, W, 3)`` uint8 image of the camera."""
+        r = self._ensure()
+        r.update_scene(data, camera=self.camera)
+        return r.render()  # mujoco.Renderer returns a new array on each call
+
+    def rgb_depth(self, data: mujoco.MjData) -> tuple[np.ndarray, np.ndarray]:
+        """Return RGB ``(H, W, 3)`` uint8 and depth ``(H, W, 1)`` float32 in metres from one scene update."""
+        r = self._ensure()
+        r.update_scene(data, camera=self.camera)
+        rgb = r.render()
+        r.enable_depth_rendering()
+        try:
+            depth = r.render()
+        finally:
+            r.disable_depth_rendering()
+        return rgb, depth.astype(np.float32, copy=False)[..., None]
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
