@@ -7,11 +7,15 @@ import gymnasium as gym
 #: env class entry points, by task name; ids are ``stagegym/<name>-v0``
 ENTRY_POINTS: dict[str, str] = {
     "Tetris": "stagegym.envs.abb.tetris:TetrisEnv",
+    "KitAssembly": "stagegym.envs.abb.kit_assembly:KitAssemblyEnv",
+    "PushBall": "stagegym.envs.abb.push_ball:PushBallEnv",
 }
 
 #: time limits (env steps) applied by gym.make, by task name
 MAX_EPISODE_STEPS: dict[str, int] = {
     "Tetris": 200,
+    "KitAssembly": 300,
+    "PushBall": 200,
 }
 
 

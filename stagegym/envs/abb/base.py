@@ -212,6 +212,22 @@ class AbbDeskEnv(StageEnv, EzPickle):
             np.any(sides & ((g1 == self._pad_ids[1]) | (g2 == self._pad_ids[1])))
         )
 
+    def _set_down_latch(self, latched: bool, geoms: np.ndarray, support: np.ndarray, height: float) -> bool:
+        """Track whether an object was *set down*: it rested on ``support`` while both jaws held it.
+
+        ``height`` is the object's clearance above the support. While held, touching the support
+        sets the latch and being carried more than 1 cm above it clears it; once released the
+        latch keeps its value. So an object let go in the air and dropped onto its goal (the
+        outcome reached the wrong way) does not count as placed, while the jaws loosening or the
+        object bouncing as it is released does not undo a proper placement.
+        """
+        if self._grasped(geoms):
+            if self._touching(support, geoms):
+                return True
+            if height > 0.01:
+                return False
+        return latched
+
     def _on_desk(self, geoms: np.ndarray) -> bool:
         return self._touching(np.array([self._desk_id]), geoms)
 

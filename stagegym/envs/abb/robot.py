@@ -85,6 +85,7 @@ class ArmController:
     pos_step = 0.02
     yaw_step = 0.12
     joint_step = 0.08
+    jaw_step = 0.004  # m per control step per jaw (80 mm/s at 20 Hz)
     max_lead = 0.04  # the tool target never runs further than this ahead of the tool
     damping = 0.05
     null_gain = 0.2
@@ -144,7 +145,11 @@ class ArmController:
             dq = action[:7] * self.joint_step
         dq = np.clip(dq, -self.max_dq, self.max_dq)
         self.data.ctrl[self.h.ctrl] = np.clip(q + dq, self.h.low, self.h.high)
-        self.data.ctrl[self.h.gripper_ctrl] = FINGER_TRAVEL * 0.5 * (1.0 - action[-1])
+        # The servo gripper moves its jaws at a bounded speed; snapping them open would fling a
+        # squeezed object.
+        jaw = FINGER_TRAVEL * 0.5 * (1.0 - action[-1])
+        prev = self.data.ctrl[self.h.gripper_ctrl]
+        self.data.ctrl[self.h.gripper_ctrl] = np.clip(jaw, prev - self.jaw_step, prev + self.jaw_step)
 
     def _ik_step(self, q: np.ndarray) -> np.ndarray:
         d = self.data

@@ -163,15 +163,8 @@ class TetrisEnv(AbbDeskEnv):
         return float(np.linalg.norm(self.data.xpos[self._block][:2] - self.target_pos()[:2]))
 
     def _after_physics(self) -> None:
-        # Latch whether the block was set down: it touched the desk while the jaws still held it.
-        # Letting go in the air clears the latch, so a drop onto the outline does not count.
         if self.stage >= 3:
-            held = self._grasped(self._block_geoms)
-            on_desk = self._on_desk(self._block_geoms)
-            if held and on_desk:
-                self._placed = True
-            elif not held and not on_desk:
-                self._placed = False
+            self._placed = self._set_down_latch(self._placed, self._block_geoms, np.array([self._desk_id]), self._lift())
 
     def _stage_predicate(self, stage: int) -> bool:
         held = self._grasped(self._block_geoms)
