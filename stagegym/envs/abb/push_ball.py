@@ -1,0 +1,255 @@
+"""Push a Ball: push a ball to a target spot with the closed gripper (BODA paper, task "P.aB.")."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+from stagegym.envs.abb.base import PROP_CONAFFINITY, PROP_CONTYPE, AbbDeskEnv, add_target_marker, wrap_angle
+from stagegym.envs.abb.expert import CLOSED, Phase, ScriptedExpert
+from stagegym.spec import Stage, TaskSpec
+
+BALL_R = 0.025
+PUSH_Z = 0.022  # tool height while pushing: jaw tips 8 mm above the desk, level with the ball's centre
+BACKOFF = BALL_R + 0.035  # start pose: tool this far behind the ball's centre, on the line to the target
+TARGET_TOL = 0.025
+START_TOL = 0.012
+RETRACT_Z = 0.12
+COAST_TAU = 0.13  # s, decay time of a free-rolling ball's speed (measured on this model)
+
+
+class PushBallEnv(AbbDeskEnv):
+    """Push a Ball with the ABB YuMi arm: move to the start pose behind the ball, push it onto the target spot, retract.
+
+    The ball is a free rigid sphere (slide x/y/z + ball joint, with rolling resistance modelled by
+    damping on its rotation); it rolls when struck and stops on its own.
+
+    ## Action
+    See :class:`~stagegym.envs.abb.base.AbbDeskEnv` (``ee``: 5-D tool deltas + grip).
+
+    ## Observation (state)
+    20 arm terms, then ball position (3) and linear velocity (3), target position (3), start position
+    of the ball (3): 32 in all.
+
+    ## Reward
+    ``sparse``: +1 per stage completed. ``dense``: potential-based shaping on stage progress.
+
+    ## Stages
+    | # | name | done when |
+    |---|------|-----------|
+    | 0 | start_pose | jaws closed, tool within 1.2 cm of the start pose (6 cm behind the ball on the ball-target line, at push height), ball not yet moved |
+    | 1 | push | ball at rest within 2.5 cm of the target, and the tool right behind it (0-9 cm behind along the push line, within 3 cm of it, at push height): the arm pushed it there |
+    | 2 | retract | tool raised >= 12 cm above the desk with the ball still on the target |
+
+    ## Version history
+    * v0: first release.
+    """
+
+    task = TaskSpec(
+        name="PushBall",
+        robot="abb_yumi",
+        stages=(
+            Stage("start_pose", "jaws closed, tool within 1.2 cm of the pose 6 cm behind the ball on the ball-target line"),
+            Stage("push", "ball at rest within 2.5 cm of the target with the tool right behind it on the push line"),
+            Stage("retract", "tool raised at least 12 cm above the desk, ball still on the target"),
+        ),
+        max_episode_steps=200,
+        control_hz=20.0,
+        cameras=("desk_cam", "yumi/wrist_cam", "top_cam"),
+        presentation_camera="desk_cam",
+        paper="BODA (000)",
+    )
+    task_obs_dim = 12
+
+    # ---------------------------------------------------------------- model
+    def _add_props(self, spec: mujoco.MjSpec) -> None:
+        ball = spec.worldbody.add_body(name="ball", pos=[0.0, 0.0, BALL_R])
+        for axis, name in (([1, 0, 0], "ball_x"), ([0, 1, 0], "ball_y"), ([0, 0, 1], "ball_z")):
+            ball.add_joint(name=name, type=mujoco.mjtJoint.mjJNT_SLIDE, axis=axis, damping=0.005)
+        # rolling resistance: a rubber ball on a wooden desk stops within a few centimetres
+        ball.add_joint(name="ball_rot", type=mujoco.mjtJoint.mjJNT_BALL, damping=4e-4)
+        ball.add_geom(
+            name="ball_geom",
+            type=mujoco.mjtGeom.mjGEOM_SPHERE,
+            size=[BALL_R, 0.0, 0.0],
+            mass=0.06,
+            rgba=[0.85, 0.12, 0.12, 1.0],
+            # the ball's smooth surface sets the friction with the jaws and the desk (priority over
+            # the grippy jaw pads, which would otherwise clamp its rolling and make it hop)
+            friction=[0.3, 0.005, 0.0001],
+            priority=2,
+            condim=3,
+            contype=PROP_CONTYPE,
+            conaffinity=PROP_CONAFFINITY,
+        )
+        add_target_marker(spec, "ball_target", [((0.0, 0.0, 0.0006), (TARGET_TOL, TARGET_TOL, 0.0005))], rgba=(0.15, 0.7, 0.3, 0.6))
+        spec.geom("ball_target_0").type = mujoco.mjtGeom.mjGEOM_CYLINDER
+
+    def _bind_task(self) -> None:
+        self._ball = self.model.body("ball").id
+        self._ball_geoms = self._body_geoms("ball")
+        self._ball_qadr = self.model.joint("ball_x").qposadr[0]  # x, y, z slides are consecutive
+        self._ball_dadr = self.model.joint("ball_x").dofadr[0]
+        self._target_mocap = self.model.body("ball_target").mocapid[0]
+        self._start = np.zeros(3)
+
+    def _reset_task(self, rng: np.random.Generator) -> None:
+        ball_xy = np.array([rng.uniform(0.3, 0.36), rng.uniform(-0.08, 0.08)])
+        angle = rng.uniform(-0.8, 0.8)
+        dist = rng.uniform(0.1, 0.15)
+        target_xy = ball_xy + dist * np.array([np.cos(angle), np.sin(angle)])
+        # the ball body sits at z = BALL_R; its slide joints hold the offset from there
+        q = self._ball_qadr
+        self.data.qpos[q : q + 3] = [*ball_xy, 0.0]
+        self.data.mocap_pos[self._target_mocap] = [*target_xy, 0.0]
+        self._start = np.array([*ball_xy, BALL_R])
+
+    # ---------------------------------------------------------------- readings
+    def ball_pos(self) -> np.ndarray:
+        return self.data.xpos[self._ball].copy()
+
+    def ball_vel(self) -> np.ndarray:
+        d = self._ball_dadr
+        return self.data.qvel[d : d + 3].copy()
+
+    def target_pos(self) -> np.ndarray:
+        return self.data.mocap_pos[self._target_mocap].copy()
+
+    def push_dir(self) -> np.ndarray:
+        """Unit vector from the ball's start to the target (the push line), in the desk plane."""
+        v = self.target_pos()[:2] - self._start[:2]
+        return v / max(float(np.linalg.norm(v)), 1e-9)
+
+    def start_pose(self) -> np.ndarray:
+        return np.array([*(self._start[:2] - BACKOFF * self.push_dir()), PUSH_Z])
+
+    def _task_obs(self) -> np.ndarray:
+        return np.concatenate([self.ball_pos(), self.ball_vel(), self.target_pos(), self._start])
+
+    def _task_extra_state(self) -> np.ndarray:
+        return self._start.copy()
+
+    def _set_task_extra_state(self, extra: np.ndarray) -> None:
+        self._start = np.array(extra[:3], dtype=np.float64)
+
+    # ---------------------------------------------------------------- stages
+    def _ball_err(self) -> float:
+        return float(np.linalg.norm(self.data.xpos[self._ball][:2] - self.target_pos()[:2]))
+
+    def _ball_on_target(self) -> bool:
+        return self._ball_err() <= TARGET_TOL and float(np.linalg.norm(self.ball_vel())) < 0.02
+
+    def _tool_behind_ball(self) -> bool:
+        tcp = self.data.site_xpos[self.arm.h.tcp]
+        rel = self.data.xpos[self._ball][:2] - tcp[:2]
+        u = self.push_dir()
+        along = float(rel @ u)
+        across = abs(float(rel[0] * u[1] - rel[1] * u[0]))
+        return 0.0 <= along <= 0.09 and across <= 0.03 and tcp[2] <= 0.05
+
+    def _stage_predicate(self, stage: int) -> bool:
+        tcp = self.data.site_xpos[self.arm.h.tcp]
+        if stage == 0:
+            unmoved = float(np.linalg.norm(self.data.xpos[self._ball][:2] - self._start[:2])) < 0.01
+            return unmoved and self.arm.opening() < 0.01 and float(np.linalg.norm(tcp - self.start_pose())) <= START_TOL
+        if stage == 1:
+            return self._ball_on_target() and self._tool_behind_ball()
+        return self._ball_on_target() and tcp[2] >= RETRACT_Z
+
+    def _stage_progress(self, stage: int) -> float:
+        tcp = self.arm.tcp_pos()
+        if stage == 0:
+            return 1.0 - np.tanh(8.0 * np.linalg.norm(tcp - self.start_pose()))
+        if stage == 1:
+            total = float(np.linalg.norm(self.target_pos()[:2] - self._start[:2]))
+            return max(0.0, 1.0 - self._ball_err() / max(total, 1e-9)) * 0.99
+        return min(max(tcp[2] - PUSH_Z, 0.0) / (RETRACT_Z - PUSH_Z), 1.0)
+
+    class Expert(ScriptedExpert):
+        """Scripted Push a Ball expert: go behind the ball, push it along the line, lift away.
+
+        Mistakes:
+            ``short``: the same push motion, stopped 6 cm before the target, so the ball stops
+            short (the right action without the outcome: ``push`` fails).
+            ``knock``: the ball is struck hard and rolls on alone while the arm is raised out of the
+            way (the ball can reach the target, but the arm is not where a push leaves it:
+            ``push`` fails).
+        """
+
+        MISTAKES = {"short": "push stopped 6 cm short of the target", "knock": "ball struck and left to roll"}
+        MISTAKE_STAGE = {"short": 1, "knock": 1}
+
+        def build_phases(self) -> list[Phase]:
+            env: PushBallEnv = self.env
+            stop_short = 0.06 if self.mistake == "short" else 0.0
+            state = {"u": env.push_dir()}
+            yaw = wrap_angle(float(np.arctan2(env.push_dir()[1], env.push_dir()[0])) + np.pi / 2, np.pi)
+
+            def above_start():
+                p = env.start_pose()
+                p[2] = 0.07
+                return p, yaw, CLOSED
+
+            def start():
+                return env.start_pose(), yaw, CLOSED
+
+            def push():
+                # Keep the tool on the line through the ball and its goal (the target, less
+                # ``stop_short``), just behind the ball, leading it by a distance that shrinks near
+                # the goal so the ball arrives slowly and does not roll past.
+                ball = env.ball_pos()[:2]
+                goal = env.target_pos()[:2] - stop_short * env.push_dir()
+                to_goal = goal - ball
+                dist = float(np.linalg.norm(to_goal))
+                if dist > 0.02:
+                    state["u"] = to_goal / dist
+                u = state["u"]
+                lead = min(0.35 * max(float(to_goal @ u), 0.0), 0.01)
+                p = ball - (BALL_R + 0.008) * u + lead * u
+                return np.array([*p, PUSH_Z]), yaw, CLOSED
+
+            def pushed() -> bool:
+                goal = env.target_pos()[:2] - stop_short * env.push_dir()
+                return float(np.linalg.norm(env.ball_pos()[:2] - goal)) < 0.012 and float(np.linalg.norm(env.ball_vel())) < 0.02
+
+            def strike():
+                ball = env.ball_pos()[:2]
+                u = env.push_dir()
+                return np.array([*(ball - (BALL_R + 0.008) * u + 0.02 * u), PUSH_Z]), yaw, CLOSED
+
+            def will_reach() -> bool:
+                # The ball's speed decays with a time constant of about COAST_TAU once it rolls
+                # free, so it comes to rest near ``ball + v * COAST_TAU``: let go when that point
+                # reaches the target.
+                u = env.push_dir()
+                rest = env.ball_pos()[:2] + env.ball_vel()[:2] * COAST_TAU
+                return float((env.target_pos()[:2] - rest) @ u) <= 0.0
+
+            def get_away():
+                p = env.arm.tcp_pos()
+                p[:2] -= 0.03 * env.push_dir()
+                p[2] = 0.1
+                return p, yaw, CLOSED
+
+            def lift(z: float):
+                def target():
+                    p = env.arm.target_pos.copy()
+                    p[2] = z
+                    return p, yaw, CLOSED
+
+                return target
+
+            phases = [
+                Phase("above_start", above_start, tol=0.01, max_steps=60),
+                Phase("to_start", start, tol=0.004, min_steps=2, max_steps=40, speed=0.6),
+            ]
+            if self.mistake == "knock":
+                phases += [
+                    Phase("strike", strike, tol=None, max_steps=40, until=will_reach, speed=1.0),
+                    Phase("get_away", get_away, tol=None, min_steps=3),
+                    Phase("wait", lift(0.1), tol=None, min_steps=30),
+                ]
+            else:
+                phases += [Phase("push", push, tol=None, max_steps=120, until=pushed, speed=0.3)]
+            phases += [Phase("retract", lift(0.16), tol=0.01, max_steps=30)]
+            return phases
