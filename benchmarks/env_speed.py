@@ -74,6 +74,7 @@ CSV_COLUMNS = [
     "gl_backend",
     "cpu_model",
     "python",
+    "loadavg_1min",
 ]
 
 
@@ -337,7 +338,7 @@ def write_csv(path: Path, rows: list[dict[str, str]], append: bool) -> None:
 def print_table(results: list[Result], meta: dict[str, str | int]) -> None:
     title = (
         f"stagegym env speed: mujoco {meta['mujoco_version']}, {meta['cpu_count']} CPUs "
-        f"({meta['cpu_model']}), MUJOCO_GL={meta['gl_backend']}"
+        f"({meta['cpu_model']}), MUJOCO_GL={meta['gl_backend']}, load {meta['loadavg_1min']}"
     )
     try:
         from rich.console import Console
@@ -371,13 +372,14 @@ def print_table(results: list[Result], meta: dict[str, str | int]) -> None:
             r.goal or "(info)",
             meets,
         )
-    Console().print(table)
+    console = Console() if sys.stdout.isatty() else Console(width=150)
+    console.print(table)
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--steps", type=int, default=2000, help="env steps per timed state-obs pass (default 2000)")
-    parser.add_argument("--pixel-steps", type=int, default=None, help="env steps per timed pixel pass (default steps/8, at least 50)")
+    parser.add_argument("--steps", type=int, default=600, help="env steps per timed state-obs pass (default 600)")
+    parser.add_argument("--pixel-steps", type=int, default=None, help="env steps per timed pixel pass (default steps/6, at least 50)")
     parser.add_argument("--repeats", type=int, default=5, help="interleaved env/reference repeats; medians are reported (default 5)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--env", action="append", dest="env_ids", metavar="ID", help="only this env id (repeatable); default: all of stagegym.env_ids()")
@@ -396,7 +398,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--modes takes state and/or pixels, got {args.modes!r}")
     if args.steps < 10 or args.repeats < 1:
         parser.error("--steps must be >= 10 and --repeats >= 1")
-    pixel_steps = args.pixel_steps or max(50, args.steps // 8)
+    pixel_steps = args.pixel_steps or max(50, args.steps // 6)
 
     meta: dict[str, str | int] = {
         "date": _dt.datetime.now().astimezone().isoformat(timespec="seconds"),
@@ -405,6 +407,7 @@ def main(argv: list[str] | None = None) -> int:
         "gl_backend": os.environ.get("MUJOCO_GL", ""),
         "cpu_model": cpu_model(),
         "python": platform.python_version(),
+        "loadavg_1min": f"{os.getloadavg()[0]:.2f}",  # other work on the machine makes ratios noisy
     }
     results: list[Result] = []
     t_start = time.perf_counter()

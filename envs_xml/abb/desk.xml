@@ -33,7 +33,7 @@
       <geom name="desk_leg_3" type="box" pos="-0.1 -0.45 -0.39" size="0.025 0.025 0.35" material="leg_mat" contype="0" conaffinity="0"/>
     </body>
     <!-- third-person view from the front-right of the desk, facing the robot -->
-    <camera name="desk_cam" pos="1.2 -0.7 0.8" xyaxes="0.5812 0.8137 0 -0.4001 0.2858 0.8708" fovy="42"/>
+    <camera name="desk_cam" pos="0.92 -0.42 0.5" xyaxes="0.5608 0.8279 0 -0.4194 0.2841 0.8622" fovy="50"/>
     <!-- straight-down view of the work area -->
     <camera name="top_cam" pos="0.4 0 1.0" xyaxes="0 -1 0 1 0 0" fovy="45"/>
   </worldbody>

@@ -22,6 +22,12 @@ from stagegym.spec import TaskSpec
 
 ObsMode = Literal["state", "pixels", "pixels+state"]
 RewardType = Literal["sparse", "dense"]
+#: MuJoCo warnings that mean the simulation blew up (MuJoCo resets the data when they fire)
+_DIVERGENCE_WARNINGS = (
+    mujoco.mjtWarning.mjWARN_BADQPOS,
+    mujoco.mjtWarning.mjWARN_BADQVEL,
+    mujoco.mjtWarning.mjWARN_BADQACC,
+)
 OBS_MODES: tuple[str, ...] = ("state", "pixels", "pixels+state")
 REWARD_TYPES: tuple[str, ...] = ("sparse", "dense")
 
@@ -50,6 +56,8 @@ class StageEnv(gym.Env, ABC):
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 20}
     task: ClassVar[TaskSpec]
     frame_skip: ClassVar[int] = 25
+    #: depth observations are metres from the camera, clipped here (the background is the far plane)
+    max_depth: ClassVar[float] = 3.0
 
     def __init__(
         self,
@@ -111,7 +119,7 @@ class StageEnv(gym.Env, ABC):
         self._elapsed = 0
         self._needs_reset = True
         self._potential = 0.0
-        self._bad_qacc_count = 0
+        self._divergence_seen = 0
 
     # ------------------------------------------------------------------ hooks for subclasses
     @abstractmethod
@@ -158,7 +166,7 @@ class StageEnv(gym.Env, ABC):
     def _make_observation_space(self) -> spaces.Space:
         state = spaces.Box(-np.inf, np.inf, shape=(self._state_dim(),), dtype=np.float32)
         pixels = spaces.Box(0, 255, shape=(self.height, self.width, 3), dtype=np.uint8)
-        depth = spaces.Box(0.0, np.inf, shape=(self.height, self.width, 1), dtype=np.float32)
+        depth = spaces.Box(0.0, self.max_depth, shape=(self.height, self.width, 1), dtype=np.float32)
         if self.obs_mode == "state":
             return state
         if self.obs_mode == "pixels" and not self.depth:
@@ -181,7 +189,7 @@ class StageEnv(gym.Env, ABC):
         self._stages_done[:] = False
         self._elapsed = 0
         self._needs_reset = False
-        self._bad_qacc_count = int(self.data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number)
+        self._divergence_seen = self._divergence_count()
         self._potential = self._compute_potential()
         return self._get_obs(), self._info(-1, unstable=False)
 
@@ -280,7 +288,7 @@ class StageEnv(gym.Env, ABC):
         self._potential = float(state[p + n + 1])
         self._set_extra_state(state[p + n + 2 :])
         self._needs_reset = bool(self._stages_done.all())
-        self._bad_qacc_count = int(self.data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number)
+        self._divergence_seen = self._divergence_count()
 
     # ------------------------------------------------------------------ internals
     def _check_action(self, action: Any) -> np.ndarray:
@@ -307,10 +315,13 @@ class StageEnv(gym.Env, ABC):
             )
         return np.clip(arr, space.low, space.high)
 
+    def _divergence_count(self) -> int:
+        return sum(int(self.data.warning[w].number) for w in _DIVERGENCE_WARNINGS)
+
     def _physics_diverged(self) -> bool:
-        count = int(self.data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number)
-        diverged = count > self._bad_qacc_count
-        self._bad_qacc_count = count
+        count = self._divergence_count()
+        diverged = count > self._divergence_seen
+        self._divergence_seen = count
         if not diverged:
             diverged = not (np.isfinite(self.data.qpos).all() and np.isfinite(self.data.qvel).all())
         return diverged
@@ -320,6 +331,7 @@ class StageEnv(gym.Env, ABC):
             return self._state_obs()
         if self.depth:
             rgb, depth = self._obs_renderer.rgb_depth(self.data)
+            np.minimum(depth, self.max_depth, out=depth)
         else:
             rgb, depth = self._obs_renderer.rgb(self.data), None
         if self.obs_mode == "pixels" and depth is None:

@@ -204,13 +204,19 @@ class PushBallEnv(AbbDeskEnv):
                 if dist > 0.02:
                     state["u"] = to_goal / dist
                 u = state["u"]
-                lead = min(0.35 * max(float(to_goal @ u), 0.0), 0.01)
+                if float(to_goal @ u) < 0.002:  # at or past the goal: stop following the ball
+                    return env.arm.target_pos.copy(), yaw, CLOSED
+                lead = min(0.35 * float(to_goal @ u), 0.01)
                 p = ball - (BALL_R + 0.008) * u + lead * u
                 return np.array([*p, PUSH_Z]), yaw, CLOSED
 
             def pushed() -> bool:
+                # done once the ball rests at its goal, or has rolled past it (pushing on would
+                # only drive it further away)
                 goal = env.target_pos()[:2] - stop_short * env.push_dir()
-                return float(np.linalg.norm(env.ball_pos()[:2] - goal)) < 0.012 and float(np.linalg.norm(env.ball_vel())) < 0.02
+                to_goal = goal - env.ball_pos()[:2]
+                arrived = float(np.linalg.norm(to_goal)) < 0.012 or float(to_goal @ state["u"]) < 0.0
+                return arrived and float(np.linalg.norm(env.ball_vel())) < 0.02
 
             def strike():
                 ball = env.ball_pos()[:2]

@@ -1,0 +1,100 @@
+"""The ``stagegym`` command line: list environments, play episodes and record videos."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import typer
+from rich.console import Console
+from rich.table import Table
+
+import stagegym
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, help="stagegym: multi-stage robot tasks with ground-truth stage progress.")
+console = Console()
+
+
+def _check_env_id(env_id: str) -> str:
+    if env_id in stagegym.env_ids():
+        return env_id
+    # accept the short name too ("Tetris", "Tetris-v0")
+    for full in stagegym.env_ids():
+        short = full.split("/", 1)[1]
+        if env_id in (short, short.removesuffix("-v0")):
+            return full
+    raise typer.BadParameter(f"unknown env {env_id!r}; known: {', '.join(stagegym.env_ids())} (see `stagegym envs`).")
+
+
+@app.command()
+def envs() -> None:
+    """List the registered environments with their stages and spaces."""
+    table = Table(title="stagegym environments")
+    for col in ("id", "robot", "stages", "obs (state)", "action"):
+        table.add_column(col)
+    for env_id in stagegym.env_ids():
+        env = gym.make(env_id)
+        task = env.unwrapped.task
+        stages = "\n".join(f"{i}. {s.name}" for i, s in enumerate(task.stages))
+        table.add_row(env_id, task.robot, stages, str(env.observation_space.shape), str(env.action_space.shape))
+        env.close()
+    console.print(table)
+
+
+@app.command()
+def play(
+    env_id: str = typer.Argument(..., help="Env id, e.g. stagegym/Tetris-v0 (or just Tetris)."),
+    expert: bool = typer.Option(False, "--expert", help="Drive the env with its scripted expert (default: random actions)."),
+    mistake: str | None = typer.Option(None, help="Expert mistake mode (see the task's Expert class)."),
+    noise: float = typer.Option(0.0, help="Std of Gaussian noise added to expert actions."),
+    seed: int = typer.Option(0, help="Episode seed."),
+    video: Path | None = typer.Option(None, help="Write an MP4 of the presentation camera here."),
+    size: int = typer.Option(256, help="Video frame size (pixels, square)."),
+) -> None:
+    """Run one episode, print stage events as they happen, optionally record a video."""
+    env_id = _check_env_id(env_id)
+    if mistake is not None and not expert:
+        raise typer.BadParameter("--mistake needs --expert.")
+    env = gym.make(env_id, render_mode="rgb_array" if video else None, render_width=size, render_height=size)
+    obs, info = env.reset(seed=seed)
+    task = env.unwrapped.task
+    policy = env.unwrapped.expert(noise=noise, mistake=mistake) if expert else None
+    env.action_space.seed(seed)
+    frames = [env.render()] if video else []
+    console.print(f"[bold]{env_id}[/] seed={seed} driver={'expert' if expert else 'random'}"
+                  + (f" mistake={mistake}" if mistake else ""))
+    ret, steps, t0 = 0.0, 0, time.perf_counter()
+    while True:
+        action = policy.act(obs) if policy else env.action_space.sample()
+        obs, reward, terminated, truncated, info = env.step(action)
+        ret += float(reward)
+        steps += 1
+        if video:
+            frames.append(env.render())
+        if info["stage_completed"] >= 0:
+            k = info["stage_completed"]
+            console.print(f"  step {steps:4d}  stage {k} [green]{task.stages[k].name}[/] done")
+        if terminated or truncated:
+            break
+    dt = time.perf_counter() - t0
+    status = "[green]success[/]" if info["is_success"] else f"[red]stopped at stage {info['stage']} ({task.stages[info['stage']].name})[/]"
+    if info.get("sim_unstable"):
+        status += " [red](physics diverged)[/]"
+    console.print(f"{status}: {info['stage']}/{task.num_stages} stages, return {ret:.3f}, {steps} steps, {steps / dt:.0f} steps/s")
+    if video:
+        import imageio.v2 as imageio
+
+        video.parent.mkdir(parents=True, exist_ok=True)
+        imageio.mimwrite(video, np.stack(frames), fps=env.metadata["render_fps"], macro_block_size=1)
+        console.print(f"video: {video} ({len(frames)} frames)")
+    env.close()
+
+
+def main() -> None:  # pragma: no cover - console entry point
+    app()
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

@@ -1,0 +1,115 @@
+"""The env's own rewards, and the arm's controller."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+import pytest
+
+from stagegym.envs.abb.robot import HOME_QPOS, R_DOWN, yaw_rotation
+from tests.conftest import ENV_IDS
+
+
+def _expert_episode(env_id: str, reward_type: str, seed: int = 0):
+    env = gym.make(env_id, reward_type=reward_type)
+    obs, info = env.reset(seed=seed)
+    potentials = [info["potential"]]
+    rewards = []
+    expert = env.unwrapped.expert(seed=seed)
+    while True:
+        obs, r, term, trunc, info = env.step(expert.act(obs))
+        rewards.append(r)
+        potentials.append(info["potential"])
+        if term or trunc:
+            return np.array(rewards), np.array(potentials), info
+
+
+def test_sparse_return_counts_stages(env_id):
+    rewards, _, info = _expert_episode(env_id, "sparse")
+    n = gym.make(env_id).unwrapped.task.num_stages
+    assert info["is_success"]
+    assert rewards.sum() == n
+    assert set(np.unique(rewards)) <= {0.0, 1.0}
+
+
+def test_dense_reward_is_potential_difference(env_id):
+    rewards, potentials, info = _expert_episode(env_id, "dense")
+    assert info["is_success"] and potentials[-1] == 1.0
+    np.testing.assert_allclose(rewards, np.diff(potentials), atol=1e-12)
+    np.testing.assert_allclose(rewards.sum(), 1.0 - potentials[0], atol=1e-9)
+    # the potential jumps up at each stage completion: it is >= k/n once k stages are done
+    n = gym.make(env_id).unwrapped.task.num_stages
+    assert np.all((potentials >= 0) & (potentials <= 1))
+    assert len(np.unique(np.floor(potentials * n + 1e-9))) == n + 1
+
+
+def test_random_policy_rarely_completes_stages(env_id):
+    env = gym.make(env_id)
+    env.action_space.seed(0)
+    env.reset(seed=0)
+    total = 0.0
+    for _ in range(100):
+        _, r, term, trunc, _ = env.step(env.action_space.sample())
+        total += r
+        if term or trunc:
+            break
+    assert total < gym.make(env_id).unwrapped.task.num_stages
+
+
+@pytest.fixture
+def tetris():
+    env = gym.make("stagegym/Tetris-v0").unwrapped
+    env.reset(seed=0)
+    return env
+
+
+def test_home_posture_points_the_tool_down(tetris):
+    d = mujoco.MjData(tetris.model)
+    d.qpos[tetris.arm.h.qpos] = HOME_QPOS
+    mujoco.mj_forward(tetris.model, d)
+    rot = d.site_xmat[tetris.arm.h.tcp].reshape(3, 3)
+    assert rot[2, 2] < -0.999  # approach axis straight down
+    np.testing.assert_allclose(d.site_xpos[tetris.arm.h.tcp], [0.35, 0.0, 0.18], atol=2e-3)
+
+
+@pytest.mark.parametrize("goal,yaw", [((0.3, -0.15, 0.05), 0.5), ((0.45, 0.12, 0.02), -0.6), ((0.38, 0.0, 0.2), 1.0)])
+def test_ee_control_reaches_targets(tetris, goal, yaw):
+    arm = tetris.arm
+    goal = np.array(goal)
+    for _ in range(60):
+        a = np.zeros(5)
+        a[:3] = np.clip((goal - arm.target_pos) / arm.pos_step, -1, 1)
+        a[3] = np.clip((yaw - arm.target_yaw) / arm.yaw_step, -1, 1)
+        tetris.step(a)
+    assert np.linalg.norm(arm.tcp_pos() - goal) < 3e-3
+    assert abs(arm.tcp_yaw() - yaw) < 0.02
+    rot = arm.tcp_mat()
+    np.testing.assert_allclose(rot, yaw_rotation(yaw) @ R_DOWN, atol=0.03)
+
+
+def test_joint_targets_respect_limits_and_speed():
+    env = gym.make("stagegym/Tetris-v0", control="joint").unwrapped
+    env.reset(seed=0)
+    h = env.arm.h
+    prev = env.data.qpos[h.qpos].copy()
+    for _ in range(40):
+        env.step(np.r_[np.ones(7), 0.0])
+        ctrl = env.data.ctrl[h.ctrl]
+        assert np.all(ctrl <= h.high + 1e-12) and np.all(ctrl >= h.low - 1e-12)
+        q = env.data.qpos[h.qpos]
+        # per-step motion bounded by the published joint speed limits (plus servo overshoot)
+        assert np.all(np.abs(q - prev) <= env.arm.max_dq * 1.5 + 1e-3)
+        prev = q.copy()
+
+
+def test_gripper_opens_and_closes():
+    env = gym.make("stagegym/PushBall-v0").unwrapped
+    env.reset(seed=0)
+    assert env.arm.opening() == pytest.approx(0.05, abs=1e-3)
+    for _ in range(12):
+        env.step(np.array([0, 0, 0, 0, 1.0]))
+    assert env.arm.opening() < 2e-3
+    for _ in range(12):
+        env.step(np.array([0, 0, 0, 0, -1.0]))
+    assert env.arm.opening() == pytest.approx(0.05, abs=1e-3)
