@@ -23,10 +23,8 @@ from stagegym.spec import TaskSpec
 ObsMode = Literal["state", "pixels", "pixels+state"]
 RewardType = Literal["sparse", "dense"]
 #: MuJoCo warnings that mean the simulation blew up (MuJoCo resets the data when they fire)
-_DIVERGENCE_WARNINGS = (
-    mujoco.mjtWarning.mjWARN_BADQPOS,
-    mujoco.mjtWarning.mjWARN_BADQVEL,
-    mujoco.mjtWarning.mjWARN_BADQACC,
+_DIVERGENCE_WARNINGS = np.array(
+    [int(mujoco.mjtWarning.mjWARN_BADQPOS), int(mujoco.mjtWarning.mjWARN_BADQVEL), int(mujoco.mjtWarning.mjWARN_BADQACC)]
 )
 OBS_MODES: tuple[str, ...] = ("state", "pixels", "pixels+state")
 REWARD_TYPES: tuple[str, ...] = ("sparse", "dense")
@@ -106,9 +104,9 @@ class StageEnv(gym.Env, ABC):
         self.metadata = {**self.metadata, "render_fps": int(round(self.task.control_hz))}
         self._physics_size = physics_state_size(self.model)
 
-        self._obs_renderer = CameraRenderer(self.model, camera, self.width, self.height, shadows=False)
+        self._obs_renderer = CameraRenderer(self.model, camera, self.width, self.height, fast=True)
         self._render_renderer = CameraRenderer(
-            self.model, self.task.presentation_camera, self.render_width, self.render_height, shadows=True
+            self.model, self.task.presentation_camera, self.render_width, self.render_height, fast=False
         )
 
         self.action_space = self._make_action_space()
@@ -120,6 +118,8 @@ class StageEnv(gym.Env, ABC):
         self._needs_reset = True
         self._potential = 0.0
         self._divergence_seen = 0
+        #: bumped whenever the physics state changes, so per-state memos know when to forget
+        self._tick = 0
 
     # ------------------------------------------------------------------ hooks for subclasses
     @abstractmethod
@@ -184,6 +184,7 @@ class StageEnv(gym.Env, ABC):
         if options:
             raise ValueError(f"{self.task.env_id}: reset() takes no options, got {sorted(options)}.")
         mujoco.mj_resetData(self.model, self.data)
+        self._tick += 1
         self._reset_sim(self.np_random)
         mujoco.mj_forward(self.model, self.data)
         self._stages_done[:] = False
@@ -198,8 +199,7 @@ class StageEnv(gym.Env, ABC):
             raise RuntimeError(f"{self.task.env_id}: call reset() before step() (and again after an episode ends).")
         action = self._check_action(action)
         self._apply_action(action)
-        mujoco.mj_step(self.model, self.data, nstep=self.frame_skip)
-        mujoco.mj_forward(self.model, self.data)
+        self._simulate()
         self._elapsed += 1
 
         unstable = self._physics_diverged()
@@ -283,6 +283,7 @@ class StageEnv(gym.Env, ABC):
             )
         n, p = self.task.num_stages, self._physics_size
         set_physics_state(self.model, self.data, state[:p])
+        self._tick += 1
         self._stages_done[:] = state[p : p + n] > 0.5
         self._elapsed = int(state[p + n])
         self._potential = float(state[p + n + 1])
@@ -315,8 +316,23 @@ class StageEnv(gym.Env, ABC):
             )
         return np.clip(arr, space.low, space.high)
 
+    def _simulate(self) -> None:
+        """Advance ``frame_skip`` physics steps, leaving positions, contacts and Jacobians current.
+
+        The data always holds the position/velocity stage (mj_step1) of the current state, as
+        after mj_forward, so observations, stage checks and the controller read the state that
+        the next step starts from. Splitting the last step (mj_step2 now, mj_step1 of the new
+        state at the end) costs exactly ``frame_skip`` physics steps, with no extra mj_forward.
+        """
+        m, d = self.model, self.data
+        self._tick += 1
+        mujoco.mj_step2(m, d)  # finishes the step whose first half ran at the end of the last call
+        if self.frame_skip > 1:
+            mujoco.mj_step(m, d, nstep=self.frame_skip - 1)
+        mujoco.mj_step1(m, d)
+
     def _divergence_count(self) -> int:
-        return sum(int(self.data.warning[w].number) for w in _DIVERGENCE_WARNINGS)
+        return int(self.data.warning.number[_DIVERGENCE_WARNINGS].sum())
 
     def _physics_diverged(self) -> bool:
         count = self._divergence_count()

@@ -11,9 +11,12 @@ from stagegym._gl import INSTALL_HINT
 class CameraRenderer:
     """Renders one named camera of a model at a fixed size, RGB and optionally depth.
 
-    ``shadows=False`` (the default for observation cameras) switches off shadows and reflections,
-    which dominate the cost of CPU rendering. The GL context is created on first use, so an env
-    that never renders never needs a GL backend, and each subprocess of a vector env makes its own.
+    ``fast=True`` (observation cameras) switches off what dominates the cost of CPU rendering
+    and matters little to a learner: shadows and reflections (about 6x), multisample
+    anti-aliasing (about 2x) and the skybox (about 1.5x; the background renders black).
+    ``fast=False`` (presentation frames and videos) keeps them all. The GL context is created on
+    first use, so an env that never renders never needs a GL backend, and each subprocess of a
+    vector env makes its own.
     """
 
     def __init__(
@@ -23,7 +26,7 @@ class CameraRenderer:
         width: int,
         height: int,
         *,
-        shadows: bool = False,
+        fast: bool = True,
     ) -> None:
         if model.camera(camera).id < 0:  # pragma: no cover - model.camera raises KeyError first
             raise KeyError(camera)
@@ -31,18 +34,24 @@ class CameraRenderer:
         self.camera = camera
         self.width = int(width)
         self.height = int(height)
-        self.shadows = shadows
+        self.fast = fast
         self._renderer: mujoco.Renderer | None = None
 
     def _ensure(self) -> mujoco.Renderer:
         if self._renderer is None:
+            quality = self.model.vis.quality
+            samples = quality.offsamples
+            if self.fast:
+                quality.offsamples = 0  # read once, when the offscreen buffer is made
             try:
                 renderer = mujoco.Renderer(self.model, height=self.height, width=self.width)
             except Exception as exc:  # noqa: BLE001 - any GL failure gets the same advice
                 raise RuntimeError(f"Could not create an offscreen OpenGL context: {exc}. {INSTALL_HINT}") from exc
+            finally:
+                quality.offsamples = samples
             flags = renderer.scene.flags
-            flags[mujoco.mjtRndFlag.mjRND_SHADOW] = int(self.shadows)
-            flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = int(self.shadows)
+            for flag in (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION, mujoco.mjtRndFlag.mjRND_SKYBOX):
+                flags[flag] = int(not self.fast)
             self._renderer = renderer
         return self._renderer
 

@@ -108,6 +108,8 @@ class AbbDeskEnv(StageEnv, EzPickle):
         self.arm = ArmController(self.model, self.data, control, 1.0 / self.task.control_hz)
         self._pad_ids = np.array([self.model.geom(n).id for n in FINGER_PADS])
         self._desk_id = self.model.geom("desk_top").id
+        self._masks: dict[bytes, np.ndarray] = {}
+        self._grasp_memo: dict[tuple[int, bytes], bool] = {}
         self._bind_task()
 
     # ---------------------------------------------------------------- task hooks
@@ -181,6 +183,16 @@ class AbbDeskEnv(StageEnv, EzPickle):
         del extra
 
     # ---------------------------------------------------------------- physical queries
+    def _mask(self, geoms: np.ndarray) -> np.ndarray:
+        """Boolean mask over all geoms for a set of geom ids (cached: contact tests run every step)."""
+        key = geoms.tobytes()
+        mask = self._masks.get(key)
+        if mask is None:
+            mask = np.zeros(self.model.ngeom, dtype=bool)
+            mask[geoms] = True
+            self._masks[key] = mask
+        return mask
+
     def _touching(self, geoms_a: np.ndarray, geoms_b: np.ndarray) -> bool:
         """Whether any geom of ``geoms_a`` is in contact with any geom of ``geoms_b``."""
         n = self.data.ncon
@@ -188,29 +200,38 @@ class AbbDeskEnv(StageEnv, EzPickle):
             return False
         g1 = self.data.contact.geom1[:n]
         g2 = self.data.contact.geom2[:n]
-        a1, b1 = np.isin(g1, geoms_a), np.isin(g2, geoms_b)
-        a2, b2 = np.isin(g2, geoms_a), np.isin(g1, geoms_b)
-        return bool(np.any((a1 & b1) | (a2 & b2)))
+        a, b = self._mask(geoms_a), self._mask(geoms_b)
+        return bool(np.any((a[g1] & b[g2]) | (a[g2] & b[g1])))
 
     def _grasped(self, geoms: np.ndarray) -> bool:
         """A two-sided pinch: each jaw presses on the object with its inner face.
 
         Both pads must touch the object with contact normals along the closing axis, so resting
         the open jaws on top of an object, or pushing it with one finger, is not a grasp.
+        Memoised per physics state: stage checks and shaping ask the same question each step.
         """
+        key = (self._tick, geoms.tobytes())
+        hit = self._grasp_memo.get(key)
+        if hit is None:
+            hit = self._grasp_memo[key] = self._pinch(geoms)
+            if len(self._grasp_memo) > 16:
+                self._grasp_memo = {key: hit}
+        return hit
+
+    def _pinch(self, geoms: np.ndarray) -> bool:
         n = self.data.ncon
         if n == 0:
             return False
         g1 = self.data.contact.geom1[:n]
         g2 = self.data.contact.geom2[:n]
-        normals = self.data.contact.frame[:n, :3]
+        obj = self._mask(geoms)
+        with_obj = obj[g1] | obj[g2]
+        if not with_obj.any():
+            return False
         axis = self.data.site_xmat[self.arm.h.tcp].reshape(3, 3)[:, 0]
-        side = np.abs(normals @ axis) > 0.7
-        obj = np.isin(g1, geoms) | np.isin(g2, geoms)
-        sides = side & obj
-        return bool(np.any(sides & ((g1 == self._pad_ids[0]) | (g2 == self._pad_ids[0])))) and bool(
-            np.any(sides & ((g1 == self._pad_ids[1]) | (g2 == self._pad_ids[1])))
-        )
+        side = with_obj & (np.abs(self.data.contact.frame[:n, :3] @ axis) > 0.7)
+        left, right = self._pad_ids
+        return bool(np.any(side & ((g1 == left) | (g2 == left)))) and bool(np.any(side & ((g1 == right) | (g2 == right))))
 
     def _set_down_latch(self, latched: bool, geoms: np.ndarray, support: np.ndarray, height: float) -> bool:
         """Track whether an object was *set down*: it rested on ``support`` while both jaws held it.

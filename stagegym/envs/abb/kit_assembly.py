@@ -47,7 +47,7 @@ class KitAssemblyEnv(AbbDeskEnv):
     ## Stages
     | # | name | done when |
     |---|------|-----------|
-    | 0 | grasp_kit | both jaws pinch the tray's tab |
+    | 0 | grasp_kit | both jaws pinch the tray (its tab, or the tab and the wall below it) |
     | 1 | drag_kit | still pinching, tray on the desk within 2 cm / 0.15 rad of its target outline |
     | 2 | move_to_nut | tray released and still in place; tool above the nut (within 1.5 cm in xy, 1-8 cm above it) |
     | 3 | pick_nut | both jaws pinch the nut, raised at least 3 cm |
@@ -61,8 +61,8 @@ class KitAssemblyEnv(AbbDeskEnv):
         name="KitAssembly",
         robot="abb_yumi",
         stages=(
-            Stage("grasp_kit", "both jaws pinch the kit tray's tab"),
-            Stage("drag_kit", "tray held and on the desk, within 2 cm / 0.15 rad of its target outline"),
+            Stage("grasp_kit", "both jaws pinch the kit tray (its tab or the wall below it)"),
+            Stage("drag_kit", "tray pinched and on the desk, within 2 cm / 0.15 rad of its target outline"),
             Stage("move_to_nut", "tray released in place; tool 1-8 cm above the nut, within 1.5 cm in xy"),
             Stage("pick_nut", "nut pinched by both jaws and raised at least 3 cm"),
             Stage("place_nut", "nut released, upright, at rest on the tray floor within 2.5 cm of the slot, set down while held"),
@@ -140,7 +140,6 @@ class KitAssemblyEnv(AbbDeskEnv):
     def _bind_task(self) -> None:
         self._tray = self.model.body("kit").id
         self._tray_geoms = self._body_geoms("kit")
-        self._handle_geom = np.array([self.model.geom("kit_handle").id])
         self._floor_geom = np.array([self.model.geom("kit_floor").id])
         self._nut = self.model.body("nut").id
         self._nut_geoms = self._body_geoms("nut")
@@ -233,9 +232,9 @@ class KitAssemblyEnv(AbbDeskEnv):
 
     def _stage_predicate(self, stage: int) -> bool:
         if stage == 0:
-            return self._grasped(self._handle_geom)
+            return self._grasped(self._tray_geoms)
         if stage == 1:
-            return self._grasped(self._handle_geom) and self._tray_in_place()
+            return self._grasped(self._tray_geoms) and self._tray_in_place()
         if stage == 2:
             return (
                 not self._touching(self._pad_ids, self._tray_geoms) and self._tray_in_place() and self._above_nut()
@@ -259,7 +258,7 @@ class KitAssemblyEnv(AbbDeskEnv):
         if stage == 0:
             return 1.0 - np.tanh(10.0 * np.linalg.norm(tcp - self.tray_point(HANDLE)))
         if stage == 1:
-            return float(self._grasped(self._handle_geom)) * (1.0 - np.tanh(8.0 * self._tray_err()[0]))
+            return float(self._grasped(self._tray_geoms)) * (1.0 - np.tanh(8.0 * self._tray_err()[0]))
         if stage == 2:
             target = self.nut_pos() + np.array([0.0, 0.0, 0.04])
             return 1.0 - np.tanh(8.0 * np.linalg.norm(tcp - target))
@@ -362,9 +361,10 @@ class KitAssemblyEnv(AbbDeskEnv):
                 Phase("close_kit", frozen(HANDLE_GRASP_Z, CLOSED), tol=None, min_steps=6),
                 Phase("let_go" if self.mistake == "let_go" else "hold", hold_here(drag_grip), tol=None, min_steps=4 if self.mistake == "let_go" else 0),
                 Phase("drag", drag, tol=0.004, min_steps=3, max_steps=80, speed=0.4),
-                Phase("release_kit", hold_here(OPEN), tol=None, min_steps=6),
-                Phase("lift_off", up(carry_z, OPEN), tol=0.01, max_steps=30),
-                Phase("to_nut", over_nut(0.05), tol=0.004, min_steps=2, max_steps=60),
+                Phase("release_kit", hold_here(OPEN), tol=None, min_steps=8),
+                Phase("lift_off", up(carry_z, OPEN), tol=0.01, max_steps=40, speed=0.4),
+                Phase("to_nut", over_nut(carry_z), tol=0.01, max_steps=60),  # high, clear of the tray's tab
+                Phase("above_nut", over_nut(0.05), tol=0.004, min_steps=2, max_steps=30),
                 Phase("descend_nut", over_nut(NUT_GRASP_Z), tol=0.004, max_steps=40, speed=0.6),
                 Phase("close_nut", hold_here(CLOSED), tol=None, min_steps=6),
                 Phase("lift_nut", up(carry_z, CLOSED), tol=0.01, max_steps=40),

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import mujoco
@@ -38,7 +39,7 @@ def attach_arm(scene: mujoco.MjSpec, pos: tuple[float, float, float] = (0.0, 0.0
 
 
 def yaw_rotation(yaw: float) -> np.ndarray:
-    c, s = np.cos(yaw), np.sin(yaw)
+    c, s = math.cos(yaw), math.sin(yaw)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
@@ -99,6 +100,10 @@ class ArmController:
         self.max_dq = JOINT_SPEED_LIMITS * control_dt
         self._jacp = np.zeros((3, model.nv))
         self._jacr = np.zeros((3, model.nv))
+        self._jac = np.zeros((6, 7))
+        self._err = np.zeros(6)
+        self._task_damping = np.eye(6) * self.damping**2
+        self._proj_damping = np.eye(6) * 1e-8
         self.target_pos = np.zeros(3)
         self.target_yaw = 0.0
 
@@ -154,19 +159,25 @@ class ArmController:
     def _ik_step(self, q: np.ndarray) -> np.ndarray:
         d = self.data
         mujoco.mj_jacSite(self.model, d, self._jacp, self._jacr, self.h.tcp)
-        jac = np.vstack([self._jacp[:, self.h.dof], self._jacr[:, self.h.dof]])
-        err = np.empty(6)
+        jac = self._jac
+        jac[:3] = self._jacp[:, self.h.dof]
+        jac[3:] = self._jacr[:, self.h.dof]
+        err = self._err
         err[:3] = self.target_pos - d.site_xpos[self.h.tcp]
-        rot = d.site_xmat[self.h.tcp].reshape(3, 3)
-        goal = yaw_rotation(self.target_yaw) @ R_DOWN
-        err[3:] = 0.5 * (np.cross(rot[:, 0], goal[:, 0]) + np.cross(rot[:, 1], goal[:, 1]) + np.cross(rot[:, 2], goal[:, 2]))
+        # rotation error: the axis-angle w with goal = exp([w]x) rot, from the skew part of goal rot^T
+        m = yaw_rotation(self.target_yaw) @ R_DOWN @ d.site_xmat[self.h.tcp].reshape(3, 3).T
+        err[3] = 0.5 * (m[2, 1] - m[1, 2])
+        err[4] = 0.5 * (m[0, 2] - m[2, 0])
+        err[5] = 0.5 * (m[1, 0] - m[0, 1])
         jjt = jac @ jac.T
-        jjt[np.diag_indices(6)] += self.damping**2
-        dq = jac.T @ np.linalg.solve(jjt, err)
-        # Null-space pull towards home, projected with the exact pseudo-inverse so it never
-        # disturbs the tool (the damped one leaks and leaves a steady tool error of millimetres).
+        # damped least squares for the task; a null-space pull towards home projected with the
+        # (almost) exact pseudo-inverse, so that it never disturbs the tool (a damped projector
+        # leaks and leaves a steady tool error of millimetres)
         null = self.null_gain * (HOME_QPOS - q)
-        return dq + null - np.linalg.pinv(jac) @ (jac @ null)
+        rhs = np.stack([err, jac @ null], axis=1)
+        task = np.linalg.solve(jjt + self._task_damping, rhs[:, 0])
+        proj = np.linalg.solve(jjt + self._proj_damping, rhs[:, 1])
+        return jac.T @ (task - proj) + null
 
     # ---------------------------------------------------------------- state
     def extra_state(self) -> np.ndarray:
