@@ -102,6 +102,7 @@ class ArmController:
         self._jacr = np.zeros((3, model.nv))
         self._jac = np.zeros((6, 7))
         self._err = np.zeros(6)
+        self._goal = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])
         self._task_damping = np.eye(6) * self.damping**2
         self._proj_damping = np.eye(6) * 1e-8
         self.target_pos = np.zeros(3)
@@ -138,45 +139,49 @@ class ArmController:
         self.data.ctrl[self.h.gripper_ctrl] = self.data.qpos[self.h.finger_qpos[0]]
 
     def apply(self, action: np.ndarray) -> None:
-        q = self.data.qpos[self.h.qpos]
+        # Runs every env step: kept to a few vectorised operations.
+        d, h = self.data, self.h
+        q = d.qpos[h.qpos]
         if self.control == "ee":
-            tcp = self.data.site_xpos[self.h.tcp]
-            target = self.target_pos + action[:3] * self.pos_step
-            target = tcp + np.clip(target - tcp, -self.max_lead, self.max_lead)
-            self.target_pos = np.clip(target, self.workspace_low, self.workspace_high)
-            self.target_yaw = float(np.clip(self.target_yaw + action[3] * self.yaw_step, -np.pi, np.pi))
+            tcp = d.site_xpos[h.tcp]
+            lead = self.target_pos + action[:3] * self.pos_step - tcp
+            np.clip(lead, -self.max_lead, self.max_lead, out=lead)
+            self.target_pos = np.clip(tcp + lead, self.workspace_low, self.workspace_high)
+            self.target_yaw = min(max(self.target_yaw + float(action[3]) * self.yaw_step, -math.pi), math.pi)
             dq = self._ik_step(q)
         else:
             dq = action[:7] * self.joint_step
-        dq = np.clip(dq, -self.max_dq, self.max_dq)
-        self.data.ctrl[self.h.ctrl] = np.clip(q + dq, self.h.low, self.h.high)
+        np.clip(dq, -self.max_dq, self.max_dq, out=dq)
+        d.ctrl[h.ctrl] = np.clip(q + dq, h.low, h.high)
         # The servo gripper moves its jaws at a bounded speed; snapping them open would fling a
         # squeezed object.
-        jaw = FINGER_TRAVEL * 0.5 * (1.0 - action[-1])
-        prev = self.data.ctrl[self.h.gripper_ctrl]
-        self.data.ctrl[self.h.gripper_ctrl] = np.clip(jaw, prev - self.jaw_step, prev + self.jaw_step)
+        jaw = FINGER_TRAVEL * 0.5 * (1.0 - float(action[-1]))
+        prev = float(d.ctrl[h.gripper_ctrl])
+        d.ctrl[h.gripper_ctrl] = min(max(jaw, prev - self.jaw_step), prev + self.jaw_step)
 
     def _ik_step(self, q: np.ndarray) -> np.ndarray:
-        d = self.data
-        mujoco.mj_jacSite(self.model, d, self._jacp, self._jacr, self.h.tcp)
+        d, h = self.data, self.h
+        mujoco.mj_jacSite(self.model, d, self._jacp, self._jacr, h.tcp)
         jac = self._jac
-        jac[:3] = self._jacp[:, self.h.dof]
-        jac[3:] = self._jacr[:, self.h.dof]
+        jac[:3] = self._jacp[:, h.dof]
+        jac[3:] = self._jacr[:, h.dof]
         err = self._err
-        err[:3] = self.target_pos - d.site_xpos[self.h.tcp]
-        # rotation error: the axis-angle w with goal = exp([w]x) rot, from the skew part of goal rot^T
-        m = yaw_rotation(self.target_yaw) @ R_DOWN @ d.site_xmat[self.h.tcp].reshape(3, 3).T
+        err[:3] = self.target_pos - d.site_xpos[h.tcp]
+        # Rotation error: the axis-angle w with goal = exp([w]x) rot, read off the skew part of
+        # goal @ rot.T; the goal is the tool pointing down, turned by target_yaw (Rz(yaw) @ R_DOWN).
+        c, s = math.cos(self.target_yaw), math.sin(self.target_yaw)
+        self._goal[0, 0], self._goal[0, 1], self._goal[1, 0], self._goal[1, 1] = c, s, s, -c
+        m = self._goal @ d.site_xmat[h.tcp].reshape(3, 3).T
         err[3] = 0.5 * (m[2, 1] - m[1, 2])
         err[4] = 0.5 * (m[0, 2] - m[2, 0])
         err[5] = 0.5 * (m[1, 0] - m[0, 1])
         jjt = jac @ jac.T
-        # damped least squares for the task; a null-space pull towards home projected with the
+        # Damped least squares for the tool; a null-space pull towards home projected with the
         # (almost) exact pseudo-inverse, so that it never disturbs the tool (a damped projector
-        # leaks and leaves a steady tool error of millimetres)
+        # leaks and leaves a steady tool error of millimetres).
         null = self.null_gain * (HOME_QPOS - q)
-        rhs = np.stack([err, jac @ null], axis=1)
-        task = np.linalg.solve(jjt + self._task_damping, rhs[:, 0])
-        proj = np.linalg.solve(jjt + self._proj_damping, rhs[:, 1])
+        task = np.linalg.solve(jjt + self._task_damping, err)
+        proj = np.linalg.solve(jjt + self._proj_damping, jac @ null)
         return jac.T @ (task - proj) + null
 
     # ---------------------------------------------------------------- state
