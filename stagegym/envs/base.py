@@ -8,6 +8,7 @@ tasks subclass those to add props, randomisation, stage predicates and a scripte
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 from typing import Any, ClassVar, Literal
 
@@ -233,6 +234,14 @@ class StageEnv(gym.Env, ABC):
             return None
         return self._render_renderer.rgb(self.data)
 
+    def camera_frame(self) -> np.ndarray:
+        """The observation camera's current image (uint8 HxWx3), whatever the obs_mode.
+
+        For rewards that look at pixels while the policy acts on the state (e.g. a
+        time-contrastive reward driving a state-based RL agent).
+        """
+        return self._obs_renderer.rgb(self.data)
+
     def close(self) -> None:
         self._obs_renderer.close()
         self._render_renderer.close()
@@ -241,14 +250,14 @@ class StageEnv(gym.Env, ABC):
     @property
     def stage(self) -> int:
         """Number of stages done, in order (== index of the stage being worked on)."""
-        return int(self._stages_done.sum())
+        return int(np.count_nonzero(self._stages_done))
 
     def _compute_potential(self) -> float:
         k = self.stage
         n = self.task.num_stages
         if k >= n:
             return 1.0
-        progress = float(np.clip(self._stage_progress(k), 0.0, 0.999))
+        progress = min(max(float(self._stage_progress(k)), 0.0), 0.999)
         return (k + progress) / n
 
     def _info(self, completed: int, *, unstable: bool) -> dict[str, Any]:
@@ -294,6 +303,10 @@ class StageEnv(gym.Env, ABC):
     # ------------------------------------------------------------------ internals
     def _check_action(self, action: Any) -> np.ndarray:
         space = self.action_space
+        if type(action) is np.ndarray and action.dtype.kind == "f" and action.shape == space.shape:
+            arr = action.astype(np.float64)
+            if math.isfinite(arr.sum()):  # the common case, checked cheaply; errors take the path below
+                return np.minimum(np.maximum(arr, space.low), space.high)
         try:
             arr = np.asarray(action)
         except Exception as exc:  # noqa: BLE001
@@ -338,9 +351,7 @@ class StageEnv(gym.Env, ABC):
         count = self._divergence_count()
         diverged = count > self._divergence_seen
         self._divergence_seen = count
-        if not diverged:
-            diverged = not (np.isfinite(self.data.qpos).all() and np.isfinite(self.data.qvel).all())
-        return diverged
+        return diverged or not math.isfinite(float(self.data.qpos.sum()) + float(self.data.qvel.sum()))
 
     def _get_obs(self):
         if self.obs_mode == "state":

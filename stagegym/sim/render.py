@@ -13,7 +13,8 @@ class CameraRenderer:
 
     ``fast=True`` (observation cameras) switches off what dominates the cost of CPU rendering
     and matters little to a learner: shadows and reflections (about 6x), multisample
-    anti-aliasing (about 2x) and the skybox (about 1.5x; the background renders black).
+    anti-aliasing (about 2x), the skybox (about 1.5x; the background renders black) and fine
+    tessellation of round geoms.
     ``fast=False`` (presentation frames and videos) keeps them all. The GL context is created on
     first use, so an env that never renders never needs a GL backend, and each subprocess of a
     vector env makes its own.
@@ -40,15 +41,17 @@ class CameraRenderer:
     def _ensure(self) -> mujoco.Renderer:
         if self._renderer is None:
             quality = self.model.vis.quality
-            samples = quality.offsamples
+            saved = quality.offsamples, quality.numslices, quality.numstacks
             if self.fast:
-                quality.offsamples = 0  # read once, when the offscreen buffer is made
+                # read once, when the context is made: no multisampling, and coarser tessellation of
+                # round geoms (a 64x64 frame costs about a third less; pixels change by ~0.2/255)
+                quality.offsamples, quality.numslices, quality.numstacks = 0, 12, 6
             try:
                 renderer = mujoco.Renderer(self.model, height=self.height, width=self.width)
             except Exception as exc:  # noqa: BLE001 - any GL failure gets the same advice
                 raise RuntimeError(f"Could not create an offscreen OpenGL context: {exc}. {INSTALL_HINT}") from exc
             finally:
-                quality.offsamples = samples
+                quality.offsamples, quality.numslices, quality.numstacks = saved
             flags = renderer.scene.flags
             for flag in (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION, mujoco.mjtRndFlag.mjRND_SKYBOX):
                 flags[flag] = int(not self.fast)

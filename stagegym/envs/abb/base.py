@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from abc import abstractmethod
 
 import mujoco
@@ -59,10 +60,13 @@ class AbbDeskEnv(StageEnv, EzPickle):
     (``control="joint"``): Box(-1, 1, (8,)) = 7 joint target deltas (0.08 rad per unit) + grip.
 
     State observation: arm joint positions (7) and velocities (7), jaw opening (1), tool position (3),
-    tool yaw as sin/cos (2), then the task's own terms (see the task class).
+    tool yaw as sin/cos (2), the controller's tool target relative to the tool (3 + 1 for yaw; zero
+    with ``control="joint"``), then the task's own terms (see the task class). The target offset is
+    the controller's memory: with it the observation is Markov (the same observation and action give
+    the same next observation), which inverse-dynamics and model-based learners rely on.
     """
 
-    proprio_dim = 20
+    proprio_dim = 24
 
     def __init__(
         self,
@@ -109,6 +113,7 @@ class AbbDeskEnv(StageEnv, EzPickle):
         self._pad_ids = np.array([self.model.geom(n).id for n in FINGER_PADS])
         self._desk_id = self.model.geom("desk_top").id
         self._masks: dict[bytes, np.ndarray] = {}
+        self._obs_buf = np.zeros(self._state_dim())
         self._grasp_memo: dict[tuple[int, bytes], bool] = {}
         self._bind_task()
 
@@ -156,18 +161,21 @@ class AbbDeskEnv(StageEnv, EzPickle):
         self.arm.apply(action)
 
     def _state_obs(self) -> np.ndarray:
-        arm = self.arm
+        d, arm = self.data, self.arm
+        h = arm.h
+        buf = self._obs_buf  # filled in place: this runs every step
+        buf[0:7] = d.qpos[h.qpos]
+        buf[7:14] = d.qvel[h.dof]
+        buf[14] = d.qpos[h.finger_qpos].sum()
+        tcp = d.site_xpos[h.tcp]
+        buf[15:18] = tcp
         yaw = arm.tcp_yaw()
-        proprio = np.concatenate(
-            [
-                self.data.qpos[arm.h.qpos],
-                self.data.qvel[arm.h.dof],
-                [arm.opening()],
-                self.data.site_xpos[arm.h.tcp],
-                [np.sin(yaw), np.cos(yaw)],
-            ]
-        )
-        return np.concatenate([proprio, self._task_obs()]).astype(np.float32)
+        buf[18], buf[19] = math.sin(yaw), math.cos(yaw)
+        if self.control == "ee":
+            buf[20:23] = arm.target_pos - tcp
+            buf[23] = wrap_angle(arm.target_yaw - yaw)
+        buf[24:] = self._task_obs()
+        return buf.astype(np.float32)
 
     def _extra_state(self) -> np.ndarray:
         return np.concatenate([self.arm.extra_state(), self._task_extra_state()])

@@ -28,8 +28,8 @@ class PushBallEnv(AbbDeskEnv):
     See :class:`~stagegym.envs.abb.base.AbbDeskEnv` (``ee``: 5-D tool deltas + grip).
 
     ## Observation (state)
-    20 arm terms, then ball position (3) and linear velocity (3), target position (3), start position
-    of the ball (3): 32 in all.
+    24 arm terms, then ball position (3) and linear velocity (3), target position (3), start position
+    of the ball (3): 36 in all.
 
     ## Reward
     ``sparse``: +1 per stage completed. ``dense``: potential-based shaping on stage progress.

@@ -102,6 +102,8 @@ class ArmController:
         self._jacr = np.zeros((3, model.nv))
         self._jac = np.zeros((6, 7))
         self._err = np.zeros(6)
+        self._jjt, self._chol = np.zeros((6, 6)), np.zeros((6, 6))
+        self._x, self._x0, self._jnull = np.zeros(6), np.zeros(6), np.zeros(6)
         self._goal = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])
         self._task_damping = np.eye(6) * self.damping**2
         self._proj_damping = np.eye(6) * 1e-8
@@ -121,8 +123,8 @@ class ArmController:
 
     def tcp_yaw(self) -> float:
         """Yaw of the closing axis in the horizontal plane."""
-        x = self.tcp_mat()[:, 0]
-        return float(np.arctan2(x[1], x[0]))
+        m = self.data.site_xmat[self.h.tcp]  # row-major 3x3: the closing axis is column 0
+        return math.atan2(m[3], m[0])
 
     def opening(self) -> float:
         return float(self.data.qpos[self.h.finger_qpos].sum())
@@ -144,15 +146,14 @@ class ArmController:
         q = d.qpos[h.qpos]
         if self.control == "ee":
             tcp = d.site_xpos[h.tcp]
-            lead = self.target_pos + action[:3] * self.pos_step - tcp
-            np.clip(lead, -self.max_lead, self.max_lead, out=lead)
-            self.target_pos = np.clip(tcp + lead, self.workspace_low, self.workspace_high)
+            lead = np.minimum(np.maximum(self.target_pos + action[:3] * self.pos_step - tcp, -self.max_lead), self.max_lead)
+            self.target_pos = np.minimum(np.maximum(tcp + lead, self.workspace_low), self.workspace_high)
             self.target_yaw = min(max(self.target_yaw + float(action[3]) * self.yaw_step, -math.pi), math.pi)
             dq = self._ik_step(q)
         else:
             dq = action[:7] * self.joint_step
-        np.clip(dq, -self.max_dq, self.max_dq, out=dq)
-        d.ctrl[h.ctrl] = np.clip(q + dq, h.low, h.high)
+        dq = np.minimum(np.maximum(dq, -self.max_dq), self.max_dq)
+        d.ctrl[h.ctrl] = np.minimum(np.maximum(q + dq, h.low), h.high)
         # The servo gripper moves its jaws at a bounded speed; snapping them open would fling a
         # squeezed object.
         jaw = FINGER_TRAVEL * 0.5 * (1.0 - float(action[-1]))
@@ -175,14 +176,21 @@ class ArmController:
         err[3] = 0.5 * (m[2, 1] - m[1, 2])
         err[4] = 0.5 * (m[0, 2] - m[2, 0])
         err[5] = 0.5 * (m[1, 0] - m[0, 1])
-        jjt = jac @ jac.T
         # Damped least squares for the tool; a null-space pull towards home projected with the
         # (almost) exact pseudo-inverse, so that it never disturbs the tool (a damped projector
-        # leaks and leaves a steady tool error of millimetres).
+        # leaks and leaves a steady tool error of millimetres). MuJoCo's Cholesky on preallocated
+        # buffers: about a tenth of the cost of np.linalg.solve at this size.
+        jjt, chol = self._jjt, self._chol
+        np.matmul(jac, jac.T, out=jjt)
+        np.add(jjt, self._task_damping, out=chol)
+        mujoco.mju_cholFactor(chol, 0.0)
+        mujoco.mju_cholSolve(self._x, chol, err)
         null = self.null_gain * (HOME_QPOS - q)
-        task = np.linalg.solve(jjt + self._task_damping, err)
-        proj = np.linalg.solve(jjt + self._proj_damping, jac @ null)
-        return jac.T @ (task - proj) + null
+        np.matmul(jac, null, out=self._jnull)
+        np.add(jjt, self._proj_damping, out=chol)
+        mujoco.mju_cholFactor(chol, 0.0)
+        mujoco.mju_cholSolve(self._x0, chol, self._jnull)
+        return jac.T @ (self._x - self._x0) + null
 
     # ---------------------------------------------------------------- state
     def extra_state(self) -> np.ndarray:

@@ -1,0 +1,160 @@
+"""Any Stable-Baselines3 algorithm as a benchmark agent, with per-stage evaluation.
+
+The same env + reward works from plain Gymnasium code too (RLlib, CleanRL, TorchRL users)::
+
+    import gymnasium as gym, stagegym
+    from stagegym.wrappers import make_reward
+    env = make_reward("dense", gym.make("stagegym/PushBall-v0"))   # or a learned reward plugin
+    obs, info = env.reset(seed=0)
+    obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+    # reward: the plugin's; info["env_reward"]: the env's own; info["stage"]: ground truth
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from stagegym.baselines.base import Agent, Budget, EnvFactory, Policy
+
+ALGORITHMS = ("ppo", "sac", "td3", "a2c", "ddpg")
+
+
+def policy_for(space: spaces.Space) -> str:
+    """The SB3 policy class name that fits an observation space."""
+    if isinstance(space, spaces.Dict):
+        return "MultiInputPolicy"
+    if isinstance(space, spaces.Box) and len(space.shape) == 3 and space.dtype == np.uint8:
+        return "CnnPolicy"
+    if isinstance(space, spaces.Box) and len(space.shape) == 1:
+        return "MlpPolicy"
+    raise ValueError(f"no SB3 policy fits observation space {space}; use obs_mode 'state', 'pixels' or 'pixels+state'.")
+
+
+def evaluate_stages(env: gym.Env, act: Policy, episodes: int, seed: int) -> dict[str, Any]:
+    """Run ``episodes`` evaluation episodes; return per-stage and overall success rates and mean return."""
+    n_stages = env.unwrapped.task.num_stages
+    done = np.zeros((episodes, n_stages), dtype=bool)
+    returns = np.zeros(episodes)
+    for ep in range(episodes):
+        obs, info = env.reset(seed=seed + ep)
+        while True:
+            obs, reward, terminated, truncated, info = env.step(act(obs))
+            returns[ep] += float(reward)
+            if terminated or truncated:
+                break
+        done[ep] = info["stages_done"]
+    return {
+        "stage_success": done.mean(axis=0).tolist(),
+        "success": float(done.all(axis=1).mean()),
+        "return": float(returns.mean()),
+    }
+
+
+def _callbacks(agent: SB3Agent, make_env: EnvFactory, budget: Budget, seed: int):
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class StageEval(BaseCallback):
+        """Evaluates per-stage success every ``eval_freq`` steps, logs it (TensorBoard/CSV) and keeps
+        the learning curve; stops training once the wall-time budget is spent."""
+
+        def __init__(self) -> None:
+            super().__init__()
+            self.eval_env = make_env()
+            self.t0 = time.perf_counter()
+            self.next_eval = agent.eval_freq
+
+        def _on_step(self) -> bool:
+            if agent.eval_freq and self.num_timesteps >= self.next_eval:
+                self.next_eval += agent.eval_freq
+                res = evaluate_stages(self.eval_env, agent._act, agent.eval_episodes, seed=10_000 + seed)
+                for k, rate in enumerate(res["stage_success"]):
+                    self.logger.record(f"eval/stage_{k}_success", rate)
+                self.logger.record("eval/success", res["success"])
+                self.logger.record("eval/return", res["return"])
+                agent.curve.append({"env_steps": int(self.num_timesteps), **res})
+            return time.perf_counter() - self.t0 < budget.wall_time_s
+
+    return StageEval()
+
+
+class SB3Agent(Agent):
+    """A Stable-Baselines3 algorithm by name (``ppo``, ``sac``, ``td3``, ``a2c``, ``ddpg``).
+
+    The policy class follows the observation space (Mlp / Cnn / MultiInput); ``n_envs`` copies of the
+    env run in a Dummy or Subproc vector env; ``log_dir`` receives TensorBoard logs when tensorboard
+    is installed (CSV otherwise). ``eval_freq`` > 0 evaluates per-stage success during training and
+    keeps it in ``curve`` (a learning curve for the report).
+    """
+
+    def __init__(
+        self,
+        algo: str = "ppo",
+        *,
+        n_envs: int = 1,
+        vec_env: str = "dummy",
+        eval_freq: int = 0,
+        eval_episodes: int = 3,
+        algo_kwargs: dict[str, Any] | None = None,
+    ) -> None:
+        super().__init__()
+        algo = algo.lower()
+        if algo not in ALGORITHMS:
+            raise ValueError(f"unknown SB3 algorithm {algo!r}; choose from {ALGORITHMS}.")
+        if vec_env not in ("dummy", "subproc"):
+            raise ValueError(f"vec_env must be 'dummy' or 'subproc', got {vec_env!r}.")
+        self.name = algo
+        self.algo = algo
+        self.n_envs = n_envs
+        self.vec_env = vec_env
+        self.eval_freq = eval_freq
+        self.eval_episodes = eval_episodes
+        self.algo_kwargs = dict(algo_kwargs or {})
+        self.model = None
+        self.curve: list[dict[str, Any]] = []
+
+    def learn(self, make_env: EnvFactory, *, budget: Budget, seed: int, log_dir: Path | None = None) -> None:
+        import stable_baselines3 as sb3
+        from stable_baselines3.common.logger import configure
+        from stable_baselines3.common.monitor import Monitor
+        from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+        def monitored():
+            return Monitor(make_env())
+
+        vec_cls = SubprocVecEnv if self.vec_env == "subproc" and self.n_envs > 1 else DummyVecEnv
+        venv = vec_cls([monitored] * self.n_envs)
+        venv.seed(seed)
+        cls = getattr(sb3, self.algo.upper())
+        kwargs = dict(self.algo_kwargs)
+        if self.algo == "ppo":
+            kwargs.setdefault("n_steps", max(64, min(1024, budget.env_steps // (4 * self.n_envs))))
+            kwargs.setdefault("batch_size", 64)
+        self.model = cls(policy_for(venv.observation_space), venv, seed=seed, device="cpu", verbose=0, **kwargs)
+        if log_dir is not None:
+            formats = ["csv"]
+            try:
+                import tensorboard  # noqa: F401
+
+                formats.append("tensorboard")
+            except ImportError:
+                pass
+            self.model.set_logger(configure(str(Path(log_dir) / self.algo), formats))
+        t0 = time.perf_counter()
+        self.model.learn(budget.env_steps, callback=_callbacks(self, make_env, budget, seed))
+        self.stats = {"train_steps": float(self.model.num_timesteps), "train_seconds": time.perf_counter() - t0}
+        venv.close()
+
+    def _act(self, obs) -> np.ndarray:
+        action, _ = self.model.predict(obs, deterministic=True)
+        return action
+
+    def policy(self, env: gym.Env) -> Policy:
+        if self.model is None:
+            raise RuntimeError(f"{self.name}: call learn() before policy().")
+        return self._act
