@@ -4,7 +4,7 @@
 For each env (default: all of ``stagegym.env_ids()``) this runs the unwrapped state-obs env with
 seeded random actions three ways:
 
-1. clean: plain ``env.step`` per second (no instrumentation);
+1. clean: ``env.step`` time with only the MuJoCo stepping calls timed (best of 3 runs);
 2. instrumented: the env's step hooks (``_check_action``, ``_apply_action``, ``_get_obs``, ...)
    and a few hot library calls (``mujoco.mj_step``, ``np.linalg.pinv``, ``np.isin``, ...) are
    wrapped in timers; each row is the inclusive time per env step (a nested row's time is also
@@ -38,6 +38,8 @@ TOP_HOOKS = (
     "_check_action",
     "_apply_action",
     "mujoco.mj_step",
+    "mujoco.mj_step1",
+    "mujoco.mj_step2",
     "mujoco.mj_forward",
     "_physics_diverged",
     "_after_physics",
@@ -46,6 +48,8 @@ TOP_HOOKS = (
     "_get_obs",
     "_info",
 )
+#: the MuJoCo stepping calls (an env may split the last step into mj_step1/mj_step2)
+PHYSICS = ("mujoco.mj_step", "mujoco.mj_step1", "mujoco.mj_step2")
 #: calls nested inside the hooks above (their time is already counted in a parent)
 NESTED = (
     "arm.apply",
@@ -54,10 +58,12 @@ NESTED = (
     "np.cross",
     "np.linalg.solve",
     "np.linalg.pinv",
+    "np.stack",
     "_stage_progress",
     "_grasped",
     "_touching",
     "np.isin",
+    "_mask",
     "_state_obs",
     "_task_obs",
 )
@@ -152,28 +158,40 @@ def profile_env(env_id: str, steps: int, seed: int, use_cprofile: bool, top: int
     actions = [env.action_space.sample() for _ in range(steps)]
     run(env, actions[: min(200, steps)], seed)  # warm-up
 
-    clean = min(run(env, actions, seed) for _ in range(3)) * 1e6
-    # raw mj_step on the same trajectory: time only the mj_step calls, uninstrumented
-    timers, undo = instrument(env, ("mujoco.mj_step",))
-    run(env, actions, seed)
-    undo()
-    mj_step_us = timers[0].ns / 1e3 / steps
+    # step time and the physics inside it (only the MuJoCo stepping calls timed), best of 3 runs
+    best = None
+    for _ in range(3):
+        timers, undo = instrument(env, PHYSICS)
+        step_s = run(env, actions, seed)
+        undo()
+        physics_s = sum(t.ns for t in timers) / 1e9 / steps
+        if best is None or step_s < best[0]:
+            best = (step_s, physics_s)
+    clean, mj_step_us = best[0] * 1e6, best[1] * 1e6
 
-    timers, undo = instrument(env, TOP_HOOKS + NESTED)
+    top_names, nested_names = list(TOP_HOOKS), list(NESTED)
+    if hasattr(env, "_simulate"):  # physics wrapped in a hook of its own: its MuJoCo calls are nested
+        physics_calls = [n for n in top_names if n.startswith("mujoco.")]
+        top_names = [n for n in top_names if n not in physics_calls]
+        top_names.insert(2, "_simulate")
+        nested_names = physics_calls + nested_names
+    timers, undo = instrument(env, tuple(top_names + nested_names))
     instrumented = run(env, actions, seed) * 1e6
     undo()
     over = wrapper_overhead_us()
 
     print(f"\n== {env_id}: unwrapped state-obs step, {steps} seeded random actions, frame_skip={env.frame_skip}")
     print(f"clean env.step         {clean:8.1f} us/step  ({1e6 / clean:.0f} steps/s)")
-    print(f"  of which mj_step     {mj_step_us:8.1f} us/step  (ratio mj_step/step = {mj_step_us / clean:.3f})")
+    print(f"  of which physics     {mj_step_us:8.1f} us/step  (mj_step/mj_step1/mj_step2; physics/step = {mj_step_us / clean:.3f})")
     print(f"  overhead beyond it   {clean - mj_step_us:8.1f} us/step")
     print(f"instrumented env.step  {instrumented:8.1f} us/step  (timer cost ~{over:.2f} us/call)")
     print(f"{'hook':28} {'calls/step':>10} {'us/step':>9} {'% of clean step':>16}")
     top_sum = 0.0
     for t in timers:
+        if t.calls == 0:
+            continue
         us = t.ns / 1e3 / steps - over * t.calls / steps
-        nested = t.name in NESTED
+        nested = t.name in nested_names
         if not nested:
             top_sum += us
         label = ("    " if nested else "") + t.name
