@@ -1,1 +1,1 @@
-"""Environment classes; ``stagegym.envs.registry.ENVS`` lists every registered one."""
+"""Environment classes. ``stagegym.envs.registry`` registers them; ``stagegym.env_ids()`` lists the ids."""
