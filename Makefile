@@ -1,5 +1,5 @@
 # Two commands on a fresh machine:
-#   make run    - the main job with built-in defaults (today: each task's scripted expert, with videos)
+#   make run    - the main job with built-in defaults: `stagegym bench`, the quick benchmark grid
 #   make test   - the test suite
 # Both create or refresh .venv when pyproject.toml changed, and are quick when nothing did.
 
@@ -12,7 +12,7 @@ BIN := $(VENV)/bin
 TORCH_SPEC ?= torch==2.13.0
 PYTEST_ARGS ?= -n 2
 
-.PHONY: run test test-fast bench clean
+.PHONY: run demo test test-fast speed clean
 
 $(VENV)/.stamp: pyproject.toml Makefile
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -22,6 +22,10 @@ $(VENV)/.stamp: pyproject.toml Makefile
 	touch $@
 
 run: $(VENV)/.stamp
+	$(BIN)/stagegym bench
+
+# each task's scripted expert, with videos in out/
+demo: $(VENV)/.stamp
 	@mkdir -p out
 	$(BIN)/stagegym envs
 	$(BIN)/stagegym play stagegym/Tetris-v0 --expert --seed 0 --video out/tetris.mp4
@@ -35,7 +39,7 @@ test: $(VENV)/.stamp
 test-fast: $(VENV)/.stamp
 	$(BIN)/python -m pytest $(PYTEST_ARGS) -m "not slow"
 
-bench: $(VENV)/.stamp
+speed: $(VENV)/.stamp
 	$(BIN)/python benchmarks/env_speed.py
 
 clean:

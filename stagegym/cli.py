@@ -12,8 +12,10 @@ from rich.console import Console
 from rich.table import Table
 
 import stagegym
+from stagegym.bench_cli import app as bench_app
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help="stagegym: multi-stage robot tasks with ground-truth stage progress.")
+app.add_typer(bench_app)  # `stagegym bench` and `stagegym report`
 console = Console()
 
 

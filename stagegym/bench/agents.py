@@ -13,7 +13,9 @@ and above, and need nothing but the env, so the benchmark's own tests use them.
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
+import typing
 from dataclasses import dataclass, field
 from importlib.metadata import entry_points
 from pathlib import Path
@@ -49,7 +51,7 @@ AGENTS: dict[str, AgentSpec] = {
     "random": AgentSpec("stagegym.bench.agents:RandomAgent", cost=0, doc="uniform random actions (lower bound)"),
     "expert": AgentSpec("stagegym.bench.agents:ExpertAgent", cost=0, doc="the env's scripted expert (upper bound)"),
     "cem-sim": AgentSpec("stagegym.baselines.cem:CEMAgent", cost=3, doc="CEM planning in the simulator (get_state/set_state)"),
-    "cem-latent": AgentSpec("stagegym.baselines.cem:LatentCEMAgent", cost=3, doc="CEM planning in a learned latent model"),
+    "cem-latent": AgentSpec("stagegym.baselines.latent:LatentCEMAgent", cost=3, doc="BODA's learner: stage-wise CEM in a learned latent model"),
     "ppo": AgentSpec("stagegym.baselines.sb3:SB3Agent", {"algo": "ppo"}, cost=2, doc="Stable-Baselines3 PPO"),
     "sac": AgentSpec("stagegym.baselines.sb3:SB3Agent", {"algo": "sac"}, cost=2, doc="Stable-Baselines3 SAC"),
     "td3": AgentSpec("stagegym.baselines.sb3:SB3Agent", {"algo": "td3"}, cost=2, doc="Stable-Baselines3 TD3"),
@@ -57,6 +59,7 @@ AGENTS: dict[str, AgentSpec] = {
     "ddpg": AgentSpec("stagegym.baselines.sb3:SB3Agent", {"algo": "ddpg"}, cost=2, doc="Stable-Baselines3 DDPG"),
     "bc": AgentSpec("stagegym.baselines.bc:BCAgent", cost=1, doc="behaviour cloning from expert demos"),
     "bco": AgentSpec("stagegym.baselines.bco:BCOAgent", cost=1, doc="behaviour cloning from observation"),
+    "tcn": AgentSpec("stagegym.baselines.tcn:TCNAgent", cost=2, doc="time-contrastive embedding reward + PPO"),
 }
 
 
@@ -112,10 +115,35 @@ def agent_available(name: str) -> tuple[bool, str]:
     return True, ""
 
 
+def _coerce(hint: Any, value: Any) -> Any:
+    """A TOML table (dict) for a parameter typed as a dataclass (or ``Dataclass | None``) becomes
+    that dataclass, recursively, so grid files can set e.g. ``[agent_kwargs.cem-sim.config]``."""
+    if not isinstance(value, dict):
+        return value
+    candidates = [hint, *typing.get_args(hint)]
+    for cand in candidates:
+        if isinstance(cand, type) and dataclasses.is_dataclass(cand):
+            try:
+                hints = typing.get_type_hints(cand)
+            except Exception:  # noqa: BLE001 - unresolvable annotations: pass the fields through
+                hints = {}
+            return cand(**{k: _coerce(hints.get(k), v) for k, v in value.items()})
+    return value
+
+
+def _coerce_kwargs(cls: type, kwargs: dict[str, Any]) -> dict[str, Any]:
+    try:
+        hints = typing.get_type_hints(cls.__init__)
+    except Exception:  # noqa: BLE001
+        return kwargs
+    return {k: _coerce(hints.get(k), v) for k, v in kwargs.items()}
+
+
 def make_agent(name: str, **kwargs: Any) -> Agent:
-    """Instantiate an agent: the registry's kwargs for ``name``, overridden by ``kwargs``."""
+    """Instantiate an agent: the registry's kwargs for ``name``, overridden by ``kwargs`` (dicts for
+    dataclass-typed parameters are turned into those dataclasses)."""
     cls = load_agent_class(name)
-    merged = {**agent_spec(name).kwargs, **kwargs}
+    merged = _coerce_kwargs(cls, {**agent_spec(name).kwargs, **kwargs})
     try:
         return cls(**merged)
     except TypeError as exc:

@@ -51,7 +51,13 @@ def _help(text: str, *, cli: bool = True) -> dict[str, Any]:
 class BenchConfig:
     """One benchmark grid: env x reward x agent x seed, the budgets, evaluation and execution."""
 
-    name: str = field(default="quick", metadata=_help("Name of the grid; results and report go to runs/<name>/ unless --out says otherwise."))
+    name: str = field(
+        default="quick",
+        metadata=_help(
+            "Name of the grid; results and report go to runs/<name>/ unless --out says otherwise. Unset, it is "
+            "'quick' for the built-in grid, else made from the envs and agents (e.g. PushBall_ppo+sac)."
+        ),
+    )
     env: list[str] = field(
         default_factory=lambda: ["stagegym/PushBall-v0"],
         metadata=_help("Env ids (or short names: PushBall, Tetris). Repeat the flag or give a comma list."),
@@ -68,7 +74,7 @@ class BenchConfig:
         default_factory=lambda: [0, 1],
         metadata=_help("Training seeds: values, comma lists or ranges ('0-4' is 0,1,2,3,4)."),
     )
-    env_steps: int = field(default=4000, metadata=_help("Budget: environment steps an agent may train for."))
+    env_steps: int = field(default=4096, metadata=_help("Budget: environment steps an agent may train for."))
     planner_iterations: int = field(default=2, metadata=_help("Budget: CEM iterations per planning step (planners)."))
     wall_time_s: float = field(default=60.0, metadata=_help("Budget: training stops after this many seconds."))
     episodes: int = field(default=10, metadata=_help("Evaluation episodes per run (each on its own unseen seed)."))
@@ -88,7 +94,7 @@ class BenchConfig:
         metadata=_help("Constructor kwargs by agent name (TOML only); merged over the registry's.", cli=False),
     )
     agent_overrides: dict[str, dict[str, Any]] = field(
-        default_factory=lambda: {"cem-sim": {"episodes": 4}},
+        default_factory=lambda: {"cem-sim": {"episodes": 2}},
         metadata=_help(f"Per-agent budget/episodes, keys {OVERRIDABLE} (TOML only).", cli=False),
     )
 
@@ -157,9 +163,25 @@ def make_config(toml: dict[str, Any] | None = None, **flags: Any) -> BenchConfig
     for key in ("out", "report_dir"):
         if values.get(key) is not None:
             values[key] = Path(values[key])
+    if "name" not in values:
+        values["name"] = default_name(values)
     cfg = BenchConfig(**values)
     validate(cfg)
     return cfg
+
+
+def default_name(values: dict[str, Any]) -> str:
+    """'quick' for the built-in grid; else '<envs>_<agents>', so a custom grid does not write into
+    runs/quick/, while adding seeds or rewards to a grid keeps its folder (and resumes into it)."""
+    defaults = BenchConfig()
+    envs, agents = values.get("env", defaults.env), values.get("agent", defaults.agent)
+    if list(envs) == defaults.env and list(agents) == defaults.agent:
+        return "quick"
+    short = "+".join(str(e).split("/")[-1].removesuffix("-v0") for e in envs)
+    name = f"{short}_{'+'.join(str(a).replace(':', '.') for a in agents)}"
+    if len(name) > 60:
+        name = name[:51] + "-" + hashlib.sha1(name.encode()).hexdigest()[:8]
+    return name
 
 
 def split_list(value: Any) -> list[str]:
