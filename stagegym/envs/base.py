@@ -199,10 +199,29 @@ class StageEnv(gym.Env, ABC):
         if self._needs_reset:
             raise RuntimeError(f"{self.task.env_id}: call reset() before step() (and again after an episode ends).")
         action = self._check_action(action)
+        previous = self._potential
+        completed, unstable = self._advance(action)
+        if self.reward_type == "sparse":
+            reward = 1.0 if completed >= 0 else 0.0
+        else:
+            reward = self._potential - previous
+
+        terminated = bool(self._stages_done.all())
+        truncated = unstable
+        if terminated or truncated:
+            self._needs_reset = True
+        obs = self._get_obs()
+        return obs, float(reward), terminated, truncated, self._info(completed, unstable=unstable)
+
+    def _advance(self, action: np.ndarray) -> tuple[int, bool]:
+        """One control step on a checked action, without building an observation or info.
+
+        Returns ``(stage completed on this step or -1, physics diverged)``. The state ends exactly
+        as after :meth:`step`, so planners can roll candidates out through it.
+        """
         self._apply_action(action)
         self._simulate()
         self._elapsed += 1
-
         unstable = self._physics_diverged()
         completed = -1
         if not unstable:
@@ -211,20 +230,8 @@ class StageEnv(gym.Env, ABC):
             if k < self.task.num_stages and self._stage_predicate(k):
                 self._stages_done[k] = True
                 completed = k
-
-        potential = self._compute_potential() if not unstable else self._potential
-        if self.reward_type == "sparse":
-            reward = 1.0 if completed >= 0 else 0.0
-        else:
-            reward = potential - self._potential
-        self._potential = potential
-
-        terminated = bool(self._stages_done.all())
-        truncated = unstable
-        if terminated or truncated:
-            self._needs_reset = True
-        obs = self._get_obs()
-        return obs, float(reward), terminated, truncated, self._info(completed, unstable=unstable)
+            self._potential = self._compute_potential()
+        return completed, unstable
 
     def render(self) -> np.ndarray | None:
         if self.render_mode is None:

@@ -159,11 +159,15 @@ class PushBallEnv(AbbDeskEnv):
     def _stage_progress(self, stage: int) -> float:
         tcp = self.arm.tcp_pos()
         if stage == 0:
-            return 1.0 - np.tanh(8.0 * np.linalg.norm(tcp - self.start_pose()))
+            # reaching the start pose counts only while the ball is still where it was
+            moved = float(np.linalg.norm(self.data.xpos[self._ball][:2] - self._start[:2]))
+            return (1.0 - np.tanh(8.0 * np.linalg.norm(tcp - self.start_pose()))) * max(0.0, 1.0 - moved / 0.01)
         if stage == 1:
             total = float(np.linalg.norm(self.target_pos()[:2] - self._start[:2]))
             return max(0.0, 1.0 - self._ball_err() / max(total, 1e-9)) * 0.99
-        return min(max(tcp[2] - PUSH_Z, 0.0) / (RETRACT_Z - PUSH_Z), 1.0)
+        # raising the arm counts only with the ball left on the target
+        on_target = float(self._ball_err() <= TARGET_TOL)
+        return on_target * min(max(tcp[2] - PUSH_Z, 0.0) / (RETRACT_Z - PUSH_Z), 1.0)
 
     class Expert(ScriptedExpert):
         """Scripted Push a Ball expert: go behind the ball, push it along the line, lift away.
