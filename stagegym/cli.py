@@ -13,9 +13,13 @@ from rich.table import Table
 
 import stagegym
 from stagegym.bench_cli import app as bench_app
+from stagegym.data_cli import app as demos_app
+from stagegym.rewards_cli import app as rewards_app
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help="stagegym: multi-stage robot tasks with ground-truth stage progress.")
 app.add_typer(bench_app)  # `stagegym bench` and `stagegym report`
+app.add_typer(demos_app, name="demos")
+app.add_typer(rewards_app, name="rewards")
 console = Console()
 
 

@@ -1,0 +1,243 @@
+"""Record demonstrations to disk: expert episodes, and the negatives a learned reward must reject.
+
+Negatives are episodes of the expert's mistake modes (the right motions without the outcome, or the
+outcome reached the wrong way; each fails the stage it targets) and random-action trajectories. Each
+episode is labelled with the ground truth the env reports (stage, is_success, stage events), which
+the reward models use as classes and the evaluation as truth; the models never see it at run time.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from stagegym.data.dataset import DatasetMeta, DatasetWriter, Episode
+
+
+@dataclass(frozen=True)
+class CollectStats:
+    """What :func:`collect` wrote and how long it took (wall-clock, for the docs' timing claims)."""
+
+    path: Path
+    episodes: int
+    frames: int
+    seconds: float
+    kinds: dict[str, int]
+    expert_failures: int
+
+    @property
+    def frames_per_second(self) -> float:
+        return self.frames / self.seconds if self.seconds > 0 else float("nan")
+
+
+def negative_plan(mistakes: list[str], negatives: int, random_share: float | None = None) -> list[str]:
+    """The kinds of ``negatives`` negative episodes: cycle through every mistake mode and ``random``.
+
+    With ``random_share`` set, that fraction (rounded) are random trajectories and the rest cycle
+    through the mistakes. Deterministic, so a dataset's composition follows from its arguments.
+    """
+    if negatives < 0:
+        raise ValueError(f"negatives must be >= 0, got {negatives}")
+    if random_share is None:
+        cycle = [f"mistake:{m}" for m in mistakes] + ["random"]
+        return [cycle[i % len(cycle)] for i in range(negatives)]
+    if not 0.0 <= random_share <= 1.0:
+        raise ValueError(f"random_share must be in [0, 1], got {random_share}")
+    n_random = int(round(negatives * random_share)) if mistakes else negatives
+    plan = [f"mistake:{mistakes[i % len(mistakes)]}" for i in range(negatives - n_random)] if mistakes else []
+    return plan + ["random"] * n_random
+
+
+def collect(
+    env_id: str,
+    episodes: int,
+    negatives: int,
+    out: str | Path,
+    *,
+    seed: int = 0,
+    width: int = 64,
+    height: int = 64,
+    camera: str | None = None,
+    noise: float = 0.05,
+    mistake_noise: float = 0.0,
+    random_share: float | None = None,
+    successful_only: bool = True,
+    max_tries: int | None = None,
+    max_steps: int | None = None,
+    env_kwargs: dict[str, Any] | None = None,
+    overwrite: bool = False,
+    progress: bool = True,
+    on_episode: Callable[[int, Episode], None] | None = None,
+) -> CollectStats:
+    """Record ``episodes`` expert episodes and ``negatives`` negative episodes of ``env_id`` to ``out`` (HDF5).
+
+    Args:
+        env_id: a registered id (``stagegym/PushBall-v0``).
+        episodes: number of expert demonstrations to keep.
+        negatives: number of negative episodes (mistake modes and random actions, see :func:`negative_plan`).
+        out: the file to write (see :mod:`stagegym.data.dataset` for the layout).
+        seed: episode ``i`` (in recording order, retries included) is reset with ``seed + i``.
+        width, height, camera: the observation camera's image (the env's ``width``/``height``/``camera``).
+        noise: Gaussian action noise of the expert demonstrations (it widens the states seen).
+        mistake_noise: the same for the mistake episodes.
+        random_share: fraction of negatives that are random trajectories (None: cycle mistakes and random).
+        successful_only: drop expert episodes that failed (noise can make them fail) and try the next seed,
+            up to ``max_tries`` (default ``3 * episodes``) seeds.
+        max_steps: cap the length of every episode (default: the env's time limit). Negative episodes
+            never succeed, so they run to this cap: lowering it makes small datasets quicker to record.
+        env_kwargs: further kwargs of ``gym.make`` (JSON-serialisable; stored in the file).
+        overwrite: replace ``out`` if it exists.
+        progress: show a progress bar.
+        on_episode: called with ``(position, episode)`` after each episode is written and flushed.
+    """
+    import stagegym  # noqa: F401  (registers the ids)
+
+    if episodes < 0:
+        raise ValueError(f"episodes must be >= 0, got {episodes}")
+    kwargs = dict(env_kwargs or {})
+    for key in ("obs_mode", "depth", "width", "height", "camera"):
+        if key in kwargs:
+            raise ValueError(f"env_kwargs must not set {key!r}: collect() chooses it (use its own argument).")
+    kwargs.update(obs_mode="pixels+state", depth=True, width=int(width), height=int(height))
+    if camera is not None:
+        kwargs["camera"] = camera
+    try:
+        env = gym.make(env_id, **kwargs)
+    except gym.error.Error as exc:
+        raise ValueError(f"cannot make {env_id!r} ({exc}); see `stagegym envs` for the registered ids.") from exc
+    base = env.unwrapped
+    task = base.task
+    mistakes = sorted(base.Expert.MISTAKES) if hasattr(base, "Expert") else []
+    plan = ["expert"] * episodes + negative_plan(mistakes, negatives, random_share)
+    limit = env.spec.max_episode_steps if env.spec is not None and env.spec.max_episode_steps else task.max_episode_steps
+    max_steps = int(min(limit, max_steps) if max_steps else limit)
+    max_tries = max_tries if max_tries is not None else 3 * max(episodes, 1)
+
+    meta = DatasetMeta(
+        env_id=task.env_id,
+        env_kwargs=kwargs,
+        camera=base.camera,
+        width=base.width,
+        height=base.height,
+        stage_names=task.stage_names,
+        code_version=f"stagegym {stagegym.__version__}",
+    )
+    t0 = time.perf_counter()
+    frames = 0
+    expert_failures = 0
+    kinds: dict[str, int] = {}
+    next_seed = seed
+    with DatasetWriter(out, meta, overwrite=overwrite) as writer, _Progress(progress, len(plan), env_id) as bar:
+        position = 0
+        for kind in plan:
+            while True:
+                ep_seed = next_seed
+                next_seed += 1
+                ep = _record(env, kind, ep_seed, position, noise if kind == "expert" else mistake_noise, max_steps)
+                if kind != "expert" or ep.success or not successful_only:
+                    break
+                expert_failures += 1
+                if expert_failures >= max_tries:
+                    raise RuntimeError(
+                        f"{env_id}: the expert failed {expert_failures} episodes (noise={noise}); lower `noise`, "
+                        "raise `max_tries` or pass successful_only=False."
+                    )
+            writer.write(ep)
+            frames += ep.num_frames
+            kinds[kind] = kinds.get(kind, 0) + 1
+            if on_episode is not None:
+                on_episode(position, ep)
+            position += 1
+            bar.advance(ep)
+    env.close()
+    return CollectStats(Path(out), len(plan), frames, time.perf_counter() - t0, kinds, expert_failures)
+
+
+def _record(env: gym.Env, kind: str, seed: int, position: int, noise: float, max_steps: int) -> Episode:
+    obs, info = env.reset(seed=seed)
+    base = env.unwrapped
+    if kind == "random":
+        rng = np.random.default_rng(seed)
+        low, high = env.action_space.low, env.action_space.high
+        policy = lambda _obs: rng.uniform(low, high).astype(np.float32)  # noqa: E731
+    else:
+        mistake = kind.split(":", 1)[1] if kind.startswith("mistake:") else None
+        expert = base.expert(noise=noise, mistake=mistake, seed=seed)
+        policy = expert.act
+    cols: dict[str, list] = {k: [] for k in ("pixels", "depth", "state", "stage", "terminal", "stages_done")}
+    steps: dict[str, list] = {k: [] for k in ("actions", "rewards", "terminations", "truncations", "stage_completed")}
+
+    def keep(o, inf) -> None:
+        cols["pixels"].append(o["pixels"])
+        cols["depth"].append(o["depth"])
+        cols["state"].append(o["state"])
+        cols["stage"].append(inf["stage"])
+        cols["terminal"].append(inf["is_success"])
+        cols["stages_done"].append(inf["stages_done"])
+
+    keep(obs, info)
+    for _ in range(max_steps):
+        action = policy(obs)
+        obs, reward, terminated, truncated, info = env.step(action)
+        steps["actions"].append(action)
+        steps["rewards"].append(reward)
+        steps["terminations"].append(terminated)
+        steps["truncations"].append(truncated)
+        steps["stage_completed"].append(info["stage_completed"])
+        keep(obs, info)
+        if terminated or truncated:
+            break
+    if not (steps["terminations"][-1] or steps["truncations"][-1]):
+        steps["truncations"][-1] = True  # cut by max_steps: a truncation, as a TimeLimit would report
+    return Episode(
+        id=position,
+        kind=kind,
+        seed=seed,
+        success=bool(info["is_success"]),
+        noise=float(noise),
+        pixels=np.stack(cols["pixels"]).astype(np.uint8),
+        depth=np.stack(cols["depth"]).astype(np.float32),
+        state=np.stack(cols["state"]).astype(np.float32),
+        actions=np.stack(steps["actions"]).astype(np.float32),
+        rewards=np.asarray(steps["rewards"], dtype=np.float32),
+        terminations=np.asarray(steps["terminations"], dtype=bool),
+        truncations=np.asarray(steps["truncations"], dtype=bool),
+        stage=np.asarray(cols["stage"], dtype=np.int64),
+        terminal=np.asarray(cols["terminal"], dtype=bool),
+        stage_completed=np.asarray(steps["stage_completed"], dtype=np.int64),
+        stages_done=np.stack(cols["stages_done"]).astype(bool),
+    )
+
+
+class _Progress:
+    """A rich progress bar over episodes (frames and successes in the description), or nothing."""
+
+    def __init__(self, enabled: bool, total: int, label: str) -> None:
+        self.enabled = enabled
+        self.total = total
+        self.label = label
+        self.frames = 0
+
+    def __enter__(self) -> _Progress:
+        if self.enabled:
+            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+            self._p = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
+            self._p.__enter__()
+            self._task = self._p.add_task(f"{self.label}: episodes", total=self.total)
+        return self
+
+    def advance(self, ep: Episode) -> None:
+        self.frames += ep.num_frames
+        if self.enabled:
+            self._p.update(self._task, advance=1, description=f"{self.label}: {ep.kind} ({self.frames} frames)")
+
+    def __exit__(self, *exc) -> None:
+        if self.enabled:
+            self._p.__exit__(*exc)
