@@ -403,13 +403,9 @@ class SiameseTerminal:
         return self._net
 
     def _prep(self, frames: np.ndarray):
-        import torch
-        import torch.nn.functional as F
+        from stagegym.wrappers.features.tcn import frames_to_tensor
 
-        x = torch.as_tensor(np.ascontiguousarray(frames)).permute(0, 3, 1, 2).float().div_(255.0)
-        if x.shape[-2:] != (self.size, self.size):
-            x = F.interpolate(x, size=(self.size, self.size), mode="bilinear", align_corners=False, antialias=x.shape[-1] > self.size)
-        return x
+        return frames_to_tensor(frames, self.size)
 
     def fit(self, pixels: np.ndarray, terminal: np.ndarray, episodes: np.ndarray) -> SiameseTerminal:
         import torch

@@ -64,6 +64,17 @@ def sample_triplets(episodes: np.ndarray, n: int, window: int, rng: np.random.Ge
     return out
 
 
+
+def frames_to_tensor(frames: np.ndarray, size: int):
+    """uint8 (N, H, W, 3) -> float tensor (N, 3, size, size) in [0, 1], resized if needed."""
+    import torch
+    import torch.nn.functional as F
+
+    x = torch.as_tensor(np.ascontiguousarray(frames)).permute(0, 3, 1, 2).float().div_(255.0)
+    if x.shape[-2:] != (size, size):
+        x = F.interpolate(x, size=(size, size), mode="bilinear", align_corners=False, antialias=x.shape[-1] > size)
+    return x
+
 class TCNFeature(Feature):
     """Time-contrastive embedding of stacks of the last ``stack`` frames.
 
@@ -128,14 +139,7 @@ class TCNFeature(Feature):
         return self._net
 
     def _prep(self, frames: np.ndarray):
-        """uint8 (N, H, W, 3) -> float (N, 3, size, size) in [0, 1]."""
-        import torch
-        import torch.nn.functional as F
-
-        x = torch.as_tensor(np.ascontiguousarray(frames)).permute(0, 3, 1, 2).float().div_(255.0)
-        if x.shape[-2:] != (self.size, self.size):
-            x = F.interpolate(x, size=(self.size, self.size), mode="bilinear", align_corners=False, antialias=x.shape[-1] > self.size)
-        return x
+        return frames_to_tensor(frames, self.size)
 
     def _embed(self, stacks):
         """float (B, d, 3, S, S) -> unit vectors (B, dim)."""

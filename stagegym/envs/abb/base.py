@@ -15,6 +15,8 @@ from stagegym.envs.base import ObsMode, RewardType, StageEnv
 from stagegym.sim.assets import load_spec
 
 CONTROL_MODES: tuple[str, ...] = ("ee", "joint")
+#: cameras of the desk scene: third-person over the desk (default, as in the papers' videos), wrist, top
+CAMERAS: tuple[str, ...] = ("desk_cam", "yumi/wrist_cam", "top_cam")
 PROP_CONTYPE, PROP_CONAFFINITY = 1, 3  # props collide with the world, each other and the arm
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from stagegym.envs.abb.base import PROP_CONAFFINITY, PROP_CONTYPE, AbbDeskEnv, add_target_marker, wrap_angle
+from stagegym.envs.abb.base import CAMERAS, PROP_CONAFFINITY, PROP_CONTYPE, AbbDeskEnv, add_target_marker, wrap_angle
 from stagegym.envs.abb.expert import CLOSED, Phase, ScriptedExpert
 from stagegym.spec import Stage, TaskSpec
 
@@ -55,7 +55,7 @@ class PushBallEnv(AbbDeskEnv):
         ),
         max_episode_steps=200,
         control_hz=20.0,
-        cameras=("desk_cam", "yumi/wrist_cam", "top_cam"),
+        cameras=CAMERAS,
         presentation_camera="desk_cam",
         paper="BODA (000)",
     )

@@ -6,6 +6,7 @@ import mujoco
 import numpy as np
 
 from stagegym.envs.abb.base import (
+    CAMERAS,
     PROP_CONAFFINITY,
     PROP_CONTYPE,
     AbbDeskEnv,
@@ -71,7 +72,7 @@ class TetrisEnv(AbbDeskEnv):
         ),
         max_episode_steps=200,
         control_hz=20.0,
-        cameras=("desk_cam", "yumi/wrist_cam", "top_cam"),
+        cameras=CAMERAS,
         presentation_camera="desk_cam",
         paper="BODA (000)",
     )
