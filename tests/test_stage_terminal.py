@@ -394,3 +394,32 @@ def test_siamese_terminal_model_round_trips_and_scores_online_like_offline(ds, t
     again.reset()
     online = np.concatenate([again.score({"pixels": ep.pixels[t : t + 1], "depth": ep.depth[t : t + 1]}).extras["terminal_prob"] for t in range(ep.num_frames)])
     np.testing.assert_allclose(online, offline.extras["terminal_prob"], atol=1e-6)
+
+
+def test_bench_runs_the_learned_reward_with_its_model(model_path, tmp_path):
+    """`stagegym bench --reward stage-terminal` with the model path given through reward_kwargs."""
+    from stagegym.bench.config import make_config
+    from stagegym.bench.runner import run_bench
+    from stagegym.bench.store import read_records
+
+    cfg = make_config(
+        env=["PushBall"],
+        reward=["stage-terminal"],
+        agent=["expert", "random"],
+        seeds=[0],
+        episodes=1,
+        workers=0,
+        out=tmp_path / "results.jsonl",
+        report=False,
+        env_kwargs={"obs_mode": "pixels", "depth": True},
+        reward_kwargs={"stage-terminal": {"model_path": str(model_path)}},
+    )
+    run_bench(cfg, show_progress=False)
+    records = {r["run"]["agent"]: r for r in read_records(cfg.out_path)}
+    assert set(records) == {"expert", "random"}
+    for r in records.values():
+        assert r["status"] == "ok", r.get("error")
+        assert r["run"]["reward_kwargs"] == {"model_path": str(model_path)}
+    assert records["expert"]["metrics"]["success"] == 1.0 and records["random"]["metrics"]["success"] == 0.0
+    # the learned reward is a real signal: it rises with the true progress on the expert's episode
+    assert records["expert"]["metrics"]["return_spearman"] > 0.5

@@ -93,6 +93,13 @@ class BenchConfig:
         default_factory=lambda: {"ppo": {"eval_freq": 1000, "eval_episodes": 2}},
         metadata=_help("Constructor kwargs by agent name (TOML only); merged over the registry's.", cli=False),
     )
+    reward_kwargs: dict[str, dict[str, Any]] = field(
+        default_factory=dict,
+        metadata=_help(
+            "Reward plugin kwargs by reward name (TOML only), e.g. [reward_kwargs.stage-terminal] model_path = ...",
+            cli=False,
+        ),
+    )
     agent_overrides: dict[str, dict[str, Any]] = field(
         default_factory=lambda: {"cem-sim": {"episodes": 2}},
         metadata=_help(f"Per-agent budget/episodes, keys {OVERRIDABLE} (TOML only).", cli=False),
@@ -239,6 +246,9 @@ def validate(cfg: BenchConfig) -> None:
     for agent, kw in cfg.agent_kwargs.items():
         if not isinstance(kw, dict):
             raise ValueError(f"agent_kwargs[{agent!r}] must be a table of constructor kwargs, got {kw!r}.")
+    for reward, kw in cfg.reward_kwargs.items():
+        if not isinstance(kw, dict):
+            raise ValueError(f"reward_kwargs[{reward!r}] must be a table of plugin kwargs, got {kw!r}.")
 
 
 def resolve_env(name: str) -> str:
@@ -282,6 +292,7 @@ class RunSpec:
     episodes: int
     agent_kwargs: dict[str, Any] = field(default_factory=dict, hash=False)
     env_kwargs: dict[str, Any] = field(default_factory=dict, hash=False)
+    reward_kwargs: dict[str, Any] = field(default_factory=dict, hash=False)
 
     @property
     def budget(self) -> dict[str, Any]:
@@ -299,6 +310,7 @@ class RunSpec:
             "episodes": int(self.episodes),
             "agent_kwargs": self.agent_kwargs,
             "env_kwargs": self.env_kwargs,
+            **({"reward_kwargs": self.reward_kwargs} if self.reward_kwargs else {}),
         }
 
     @property
@@ -344,6 +356,7 @@ def expand(cfg: BenchConfig, *, agents: list[str] | None = None) -> list[RunSpec
                             episodes=int(over.get("episodes", cfg.episodes)),
                             agent_kwargs=dict(kwargs),
                             env_kwargs=dict(cfg.env_kwargs),
+                            reward_kwargs=dict(cfg.reward_kwargs.get(reward, {})),
                         )
                     )
     return specs

@@ -90,8 +90,11 @@ class RunEnvFactory:
     """Makes the run's env with its reward plugin applied. A class, not a lambda, so that agents can
     pickle it into subprocess vector envs; it imports stagegym itself for fresh interpreters."""
 
-    def __init__(self, env_id: str, reward: str, env_kwargs: dict[str, Any] | None = None) -> None:
+    def __init__(
+        self, env_id: str, reward: str, env_kwargs: dict[str, Any] | None = None, reward_kwargs: dict[str, Any] | None = None
+    ) -> None:
         self.env_id, self.reward, self.env_kwargs = env_id, reward, dict(env_kwargs or {})
+        self.reward_kwargs = dict(reward_kwargs or {})
 
     def __call__(self):
         import gymnasium as gym
@@ -99,7 +102,7 @@ class RunEnvFactory:
         import stagegym  # noqa: F401 - registers the ids
         from stagegym.wrappers import make_reward
 
-        return make_reward(self.reward, gym.make(self.env_id, **self.env_kwargs))
+        return make_reward(self.reward, gym.make(self.env_id, **self.env_kwargs), **self.reward_kwargs)
 
 
 def evaluate(env: Any, act: Callable[[Any], Any], seeds: list[int]) -> dict[str, Any]:
@@ -184,7 +187,7 @@ def execute_run(spec: RunSpec, *, log_root: str | None = None, config: dict[str,
     try:
         import stagegym  # noqa: F401 - fresh worker interpreters need the ids registered
 
-        make_env = RunEnvFactory(spec.env, spec.reward, spec.env_kwargs)
+        make_env = RunEnvFactory(spec.env, spec.reward, spec.env_kwargs, spec.reward_kwargs)
         agent = make_agent(spec.agent, **spec.agent_kwargs)
         log_dir = Path(log_root) / spec.run_id if log_root else None
         if log_dir is not None:
