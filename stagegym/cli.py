@@ -24,14 +24,10 @@ console = Console()
 
 
 def _check_env_id(env_id: str) -> str:
-    if env_id in stagegym.env_ids():
-        return env_id
-    # accept the short name too ("Tetris", "Tetris-v0")
-    for full in stagegym.env_ids():
-        short = full.split("/", 1)[1]
-        if env_id in (short, short.removesuffix("-v0")):
-            return full
-    raise typer.BadParameter(f"unknown env {env_id!r}; known: {', '.join(stagegym.env_ids())} (see `stagegym envs`).")
+    try:
+        return stagegym.resolve_env_id(env_id)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc)) from None
 
 
 @app.command()

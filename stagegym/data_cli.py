@@ -19,14 +19,10 @@ def resolve_env_id(env_id: str) -> str:
     """Accept ``stagegym/Tetris-v0``, ``Tetris-v0`` or ``Tetris``; a clear error otherwise."""
     import stagegym
 
-    ids = stagegym.env_ids()
-    if env_id in ids:
-        return env_id
-    for full in ids:
-        short = full.split("/", 1)[1]
-        if env_id in (short, short.removesuffix("-v0")):
-            return full
-    raise typer.BadParameter(f"unknown env {env_id!r}; known: {', '.join(ids)} (see `stagegym envs`).")
+    try:
+        return stagegym.resolve_env_id(env_id)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc)) from None
 
 
 @app.command("collect")

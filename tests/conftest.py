@@ -22,8 +22,8 @@ def rollout(env: gym.Env, actions: np.ndarray, seed: int):
     return out
 
 
-def run_expert(env_id: str, seed: int, mistake: str | None = None, noise: float = 0.0, max_steps: int = 400):
-    """Run the scripted expert for one episode; return (final info, list of stage_completed events)."""
+def play_expert(env_id: str, seed: int, mistake: str | None = None, noise: float = 0.0, max_steps: int = 400):
+    """Run the scripted expert for one episode; return (unwrapped env, final info, stage_completed events)."""
     env = gym.make(env_id)
     obs, info = env.reset(seed=seed)
     expert = env.unwrapped.expert(noise=noise, mistake=mistake, seed=seed)
@@ -34,6 +34,12 @@ def run_expert(env_id: str, seed: int, mistake: str | None = None, noise: float 
             events.append(info["stage_completed"])
         if terminated or truncated:
             break
+    return env.unwrapped, info, events
+
+
+def run_expert(env_id: str, seed: int, mistake: str | None = None, noise: float = 0.0, max_steps: int = 400):
+    """:func:`play_expert` without the env: (final info, stage_completed events)."""
+    env, info, events = play_expert(env_id, seed, mistake=mistake, noise=noise, max_steps=max_steps)
     env.close()
     return info, events
 

@@ -6,7 +6,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from tests.conftest import ENV_IDS, run_expert
+from tests.conftest import ENV_IDS, play_expert, run_expert
 
 MISTAKES = {
     "stagegym/Tetris-v0": ("slip", "drop"),
@@ -54,14 +54,7 @@ def test_knock_reaches_the_outcome_by_the_wrong_action():
     """The knock puts the ball on the target often, yet the push stage (which needs the arm behind the ball) fails."""
     on_target = 0
     for seed in range(8):
-        env = gym.make("stagegym/PushBall-v0")
-        obs, _ = env.reset(seed=seed)
-        u = env.unwrapped
-        expert = u.expert(mistake="knock")
-        for _ in range(200):
-            obs, _, term, trunc, info = env.step(expert.act(obs))
-            if term or trunc:
-                break
+        u, info, _ = play_expert("stagegym/PushBall-v0", seed, mistake="knock")
         on_target += u._ball_err() <= 0.025
         assert not info["stages_done"][1]
     assert on_target >= 4
@@ -70,14 +63,7 @@ def test_knock_reaches_the_outcome_by_the_wrong_action():
 def test_tetris_drop_lands_block_near_outline_but_is_not_put_down():
     near = 0
     for seed in range(6):
-        env = gym.make("stagegym/Tetris-v0")
-        obs, _ = env.reset(seed=seed)
-        u = env.unwrapped
-        expert = u.expert(mistake="drop")
-        for _ in range(200):
-            obs, _, term, trunc, info = env.step(expert.act(obs))
-            if term or trunc:
-                break
+        u, info, _ = play_expert("stagegym/Tetris-v0", seed, mistake="drop")
         near += u._xy_err() < 0.03
         assert info["stages_done"].tolist() == [True, True, True, False]
     assert near >= 4

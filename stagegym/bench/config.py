@@ -255,14 +255,7 @@ def resolve_env(name: str) -> str:
     """Full stagegym id from an id or short name; the error lists the known ones."""
     import stagegym
 
-    ids = stagegym.env_ids()
-    if name in ids:
-        return name
-    for full in ids:
-        short = full.split("/", 1)[1]
-        if name in (short, short.removesuffix("-v0")):
-            return full
-    raise ValueError(f"unknown env {name!r}; known: {', '.join(ids)} (short names like 'PushBall' work too).")
+    return stagegym.resolve_env_id(name)
 
 
 def resolve_reward(name: str) -> str:

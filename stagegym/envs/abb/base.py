@@ -13,11 +13,26 @@ from gymnasium.utils import EzPickle
 from stagegym.envs.abb.robot import FINGER_PADS, FINGER_TRAVEL, HOME_QPOS, ArmController, attach_arm
 from stagegym.envs.base import ObsMode, RewardType, StageEnv
 from stagegym.sim.assets import load_spec
+from stagegym.spec import Stage, TaskSpec
 
 CONTROL_MODES: tuple[str, ...] = ("ee", "joint")
 #: cameras of the desk scene: third-person over the desk (default, as in the papers' videos), wrist, top
 CAMERAS: tuple[str, ...] = ("desk_cam", "yumi/wrist_cam", "top_cam")
-PROP_CONTYPE, PROP_CONAFFINITY = 1, 3  # props collide with the world, each other and the arm
+PROP_CONTYPE, PROP_CONAFFINITY = 1, 3
+
+
+def desk_task(name: str, stages: tuple[Stage, ...], max_episode_steps: int) -> TaskSpec:
+    """The TaskSpec of an ABB desk task: what all three share (robot, 20 Hz, cameras, source paper)."""
+    return TaskSpec(
+        name=name,
+        robot="abb_yumi",
+        stages=stages,
+        max_episode_steps=max_episode_steps,
+        control_hz=20.0,
+        cameras=CAMERAS,
+        presentation_camera="desk_cam",
+        paper="BODA (000)",
+    )  # props collide with the world, each other and the arm
 
 
 def quat_yaw(quat: np.ndarray) -> float:

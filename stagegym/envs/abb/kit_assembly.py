@@ -6,17 +6,17 @@ import mujoco
 import numpy as np
 
 from stagegym.envs.abb.base import (
-    CAMERAS,
     PROP_CONAFFINITY,
     PROP_CONTYPE,
     AbbDeskEnv,
+    desk_task,
     add_target_marker,
     quat_yaw,
     wrap_angle,
     yaw_quat,
 )
 from stagegym.envs.abb.expert import CLOSED, OPEN, Phase, ScriptedExpert
-from stagegym.spec import Stage, TaskSpec
+from stagegym.spec import Stage
 
 # Tray: floor 12 x 10 cm, 2 cm walls, a 2.4 cm tab standing on the wall nearest the robot.
 TRAY_HALF = np.array([0.06, 0.05])
@@ -58,10 +58,9 @@ class KitAssemblyEnv(AbbDeskEnv):
     * v0: first release.
     """
 
-    task = TaskSpec(
-        name="KitAssembly",
-        robot="abb_yumi",
-        stages=(
+    task = desk_task(
+        "KitAssembly",
+        (
             Stage("grasp_kit", "both jaws pinch the kit tray (its tab or the wall below it)"),
             Stage("drag_kit", "tray pinched and on the desk, within 2 cm / 0.15 rad of its target outline"),
             Stage("move_to_nut", "tray released in place; tool 1-8 cm above the nut, within 1.5 cm in xy"),
@@ -69,10 +68,6 @@ class KitAssemblyEnv(AbbDeskEnv):
             Stage("place_nut", "nut released, upright, at rest on the tray floor within 2.5 cm of the slot, set down while held"),
         ),
         max_episode_steps=300,
-        control_hz=20.0,
-        cameras=CAMERAS,
-        presentation_camera="desk_cam",
-        paper="BODA (000)",
     )
     task_obs_dim = 19
 

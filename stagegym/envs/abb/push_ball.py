@@ -5,9 +5,9 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from stagegym.envs.abb.base import CAMERAS, PROP_CONAFFINITY, PROP_CONTYPE, AbbDeskEnv, add_target_marker, wrap_angle
+from stagegym.envs.abb.base import PROP_CONAFFINITY, PROP_CONTYPE, AbbDeskEnv, add_target_marker, desk_task, wrap_angle
 from stagegym.envs.abb.expert import CLOSED, Phase, ScriptedExpert
-from stagegym.spec import Stage, TaskSpec
+from stagegym.spec import Stage
 
 BALL_R = 0.025
 PUSH_Z = 0.022  # tool height while pushing: jaw tips 8 mm above the desk, level with the ball's centre
@@ -45,19 +45,14 @@ class PushBallEnv(AbbDeskEnv):
     * v0: first release.
     """
 
-    task = TaskSpec(
-        name="PushBall",
-        robot="abb_yumi",
-        stages=(
+    task = desk_task(
+        "PushBall",
+        (
             Stage("start_pose", "jaws closed, tool within 1.2 cm of the pose 6 cm behind the ball on the ball-target line"),
             Stage("push", "ball at rest within 2.5 cm of the target with the tool right behind it on the push line"),
             Stage("retract", "tool raised at least 12 cm above the desk, ball still on the target"),
         ),
         max_episode_steps=200,
-        control_hz=20.0,
-        cameras=CAMERAS,
-        presentation_camera="desk_cam",
-        paper="BODA (000)",
     )
     task_obs_dim = 12
 

@@ -6,17 +6,17 @@ import mujoco
 import numpy as np
 
 from stagegym.envs.abb.base import (
-    CAMERAS,
     PROP_CONAFFINITY,
     PROP_CONTYPE,
     AbbDeskEnv,
+    desk_task,
     add_target_marker,
     quat_yaw,
     wrap_angle,
     yaw_quat,
 )
 from stagegym.envs.abb.expert import CLOSED, OPEN, Phase, ScriptedExpert
-from stagegym.spec import Stage, TaskSpec
+from stagegym.spec import Stage
 
 CELL = 0.025  # edge of one tetromino cell (m)
 HALF = CELL / 2
@@ -61,20 +61,15 @@ class TetrisEnv(AbbDeskEnv):
     * v0: first release.
     """
 
-    task = TaskSpec(
-        name="Tetris",
-        robot="abb_yumi",
-        stages=(
+    task = desk_task(
+        "Tetris",
+        (
             Stage("catch", "both gripper jaws in contact with the T-block"),
             Stage("pick_up", "block held by both jaws and raised at least 4 cm above the desk"),
             Stage("move", "block held, raised >= 2 cm, over its outline within 2 cm and 0.12 rad"),
             Stage("put_down", "block released, flat and at rest on the desk, within 1.5 cm / 0.12 rad of the outline, set down while held"),
         ),
         max_episode_steps=200,
-        control_hz=20.0,
-        cameras=CAMERAS,
-        presentation_camera="desk_cam",
-        paper="BODA (000)",
     )
     task_obs_dim = 15
 
