@@ -1,5 +1,5 @@
-"""Agents and planners that run on stagegym environments (``stagegym.baselines``)."""
+"""Agents and planners that run on stagegym environments (``stagegym.baselines``).
 
-from stagegym.baselines.base import Agent, Budget, EnvFactory, Policy
-
-__all__ = ["Agent", "Budget", "EnvFactory", "Policy"]
+Their contract (:class:`~stagegym.contracts.Agent`, :class:`~stagegym.contracts.Policy`,
+:class:`~stagegym.contracts.Budget`) lives in :mod:`stagegym.contracts`.
+"""

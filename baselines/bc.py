@@ -9,7 +9,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from stagegym.baselines.base import Agent, Budget, EnvFactory, Policy
+from stagegym.contracts import Agent, Budget, EnvFactory, Policy
 from stagegym.baselines.demos import collect_expert_demos
 from stagegym.baselines.nets import Regressor, fit_regressor
 

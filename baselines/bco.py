@@ -9,7 +9,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
-from stagegym.baselines.base import Agent, Budget, EnvFactory, Policy
+from stagegym.contracts import Agent, Budget, EnvFactory, Policy
 from stagegym.baselines.bc import _state
 from stagegym.baselines.demos import collect_expert_demos
 from stagegym.baselines.nets import Regressor, fit_regressor

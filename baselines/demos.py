@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import gymnasium as gym
 import numpy as np
 
-from stagegym.baselines.base import EnvFactory
+from stagegym.contracts import EnvFactory
 
 
 @dataclass

@@ -20,7 +20,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from stagegym.baselines.base import Agent, Budget, EnvFactory, Policy
+from stagegym.contracts import Agent, Budget, EnvFactory, Policy
 
 ALGORITHMS = ("ppo", "sac", "td3", "a2c", "ddpg")
 

@@ -16,7 +16,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from stagegym.baselines.base import Agent, Budget, EnvFactory, Policy
+from stagegym.contracts import Agent, Budget, EnvFactory, Policy
 from stagegym.baselines.demos import Demos, collect_expert_demos
 
 

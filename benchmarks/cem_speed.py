@@ -44,7 +44,7 @@ import numpy as np  # noqa: E402
 from mujoco import rollout as mj_rollout  # noqa: E402
 
 import stagegym  # noqa: E402
-from stagegym.baselines.cem import CEMConfig, CEMPlanner, lean_step  # noqa: E402
+from stagegym.baselines.planning import CEMConfig, CEMPlanner  # noqa: E402
 
 STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION
 GOAL = 0.7
@@ -113,7 +113,7 @@ def record_ctrls(planner: CEMPlanner, batches) -> tuple[list[tuple[np.ndarray, n
                 mujoco.mj_getState(m, d, phys, STATE_SPEC)
                 ctrls.clear()
                 for a in seq:
-                    _, unstable, terminated = lean_step(env, a)
+                    _, unstable, terminated = env.simulate(a)
                     if unstable or terminated:
                         break
                 final = np.empty(size)

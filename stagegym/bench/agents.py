@@ -24,7 +24,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from stagegym.baselines.base import Agent, Budget, EnvFactory, Policy
+from stagegym.contracts import Agent, Budget, EnvFactory, Policy
 
 AGENT_ENTRY_POINT_GROUP = "stagegym.agents"
 
@@ -50,8 +50,8 @@ class AgentSpec:
 AGENTS: dict[str, AgentSpec] = {
     "random": AgentSpec("stagegym.bench.agents:RandomAgent", cost=0, doc="uniform random actions (lower bound)"),
     "expert": AgentSpec("stagegym.bench.agents:ExpertAgent", cost=0, doc="the env's scripted expert (upper bound)"),
-    "cem-sim": AgentSpec("stagegym.baselines.cem:CEMAgent", cost=3, doc="CEM planning in the simulator (get_state/set_state)"),
-    "cem-latent": AgentSpec("stagegym.baselines.latent:LatentCEMAgent", cost=3, doc="BODA's learner: stage-wise CEM in a learned latent model"),
+    "cem-sim": AgentSpec("stagegym.baselines.planning:CEMAgent", cost=3, doc="CEM planning in the simulator (get_state/set_state)"),
+    "cem-latent": AgentSpec("stagegym.baselines.planning.latent:LatentCEMAgent", cost=3, doc="BODA's learner: stage-wise CEM in a learned latent model"),
     "ppo": AgentSpec("stagegym.baselines.sb3:SB3Agent", {"algo": "ppo"}, cost=2, doc="Stable-Baselines3 PPO"),
     "sac": AgentSpec("stagegym.baselines.sb3:SB3Agent", {"algo": "sac"}, cost=2, doc="Stable-Baselines3 SAC"),
     "td3": AgentSpec("stagegym.baselines.sb3:SB3Agent", {"algo": "td3"}, cost=2, doc="Stable-Baselines3 TD3"),

@@ -168,7 +168,7 @@ def evaluate(env: Any, act: Callable[[Any], Any], seeds: list[int]) -> dict[str,
 def execute_run(spec: RunSpec, *, log_root: str | None = None, config: dict[str, Any] | None = None, backend: str = "local") -> dict[str, Any]:
     """Train and evaluate one run; return its record (``status`` 'ok' or 'error', never raises for a
     failing agent, so one broken method does not stop the grid)."""
-    from stagegym.baselines.base import Budget
+    from stagegym.contracts import Budget
     from stagegym.bench.agents import make_agent
 
     started = time.time()

@@ -10,13 +10,16 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
-from typing import Any, ClassVar, Literal
+from typing import Any, ClassVar, Literal, NamedTuple
 
 import gymnasium as gym
 import mujoco
 import numpy as np
 from gymnasium import spaces
 
+from gymnasium.utils import EzPickle
+
+from stagegym.contracts import Expert
 from stagegym.sim.render import CameraRenderer
 from stagegym.sim.state import get_physics_state, physics_state_size, set_physics_state
 from stagegym.spec import TaskSpec
@@ -31,12 +34,50 @@ OBS_MODES: tuple[str, ...] = ("state", "pixels", "pixels+state")
 REWARD_TYPES: tuple[str, ...] = ("sparse", "dense")
 
 
-class StageEnv(gym.Env, ABC):
+def env_reward(kind: str, completed: int, potential_before: float, potential_after: float) -> float:
+    """The simulator's own reward of one step, the one formula every part uses.
+
+    ``"sparse"``: +1 on the step that completes a stage (``completed >= 0``), else 0.
+    ``"dense"``: potential-based shaping ``Phi(s') - Phi(s)`` (Ng et al. 1999, gamma = 1).
+    """
+    if kind == "sparse":
+        return 1.0 if completed >= 0 else 0.0
+    if kind == "dense":
+        return float(potential_after) - float(potential_before)
+    raise ValueError(f"reward kind must be one of {REWARD_TYPES}; got {kind!r}.")
+
+
+class SimStep(NamedTuple):
+    """What :meth:`StageEnv.simulate` reports: the stage completed on the step (or -1), whether the
+    physics diverged, and whether the task is now complete."""
+
+    completed: int
+    unstable: bool
+    terminated: bool
+
+
+class StageEnv(gym.Env, EzPickle, ABC):
     """Base class: physics stepping, stage tracking, observations, guards, state save/restore.
 
     Subclasses implement the ``_build_model``, ``_reset_sim``, ``_apply_action``, ``_state_obs``,
-    ``_stage_predicate`` and ``_stage_progress`` hooks, and may carry extra (non-physics) state
-    through ``_extra_state`` / ``_set_extra_state`` so that :meth:`get_state` stays exact.
+    ``_stage_predicate`` and ``_stage_progress`` hooks and :meth:`expert`, and may carry extra
+    (non-physics) state through ``_extra_state`` / ``_set_extra_state`` so that :meth:`get_state`
+    stays exact. A robot family adds its own constructor kwargs (e.g. ``control``) in front of
+    ``**kwargs`` and reports them from ``_family_kwargs``; the kwargs below are written here only.
+
+    Arguments (every stagegym env):
+        obs_mode: ``"state"``, ``"pixels"`` or ``"pixels+state"``; depth: add a depth image (pixel modes);
+        width, height: observation image size; camera: observation camera (default ``task.cameras[0]``);
+        render_mode: None or ``"rgb_array"`` (the presentation camera at ``render_width x render_height``);
+        reward_type: ``"sparse"`` or ``"dense"`` (below).
+
+    Planner face (public; planners, agents and reward wrappers use these and nothing private):
+        :meth:`get_state` / :meth:`set_state` (exact, validated), :meth:`simulate` (one control step of
+        physics and stage tracking, no observation), :meth:`observe` and :meth:`ground_truth` (build the
+        observation / info only when needed), :attr:`potential`, :attr:`elapsed_steps`, :attr:`episode`
+        and :attr:`episode_start`, :meth:`stage_holds` / :meth:`stage_shaping` (one stage's predicate
+        and shaping term), :meth:`copy` (a twin from the same kwargs, in the same state) and
+        :attr:`init_kwargs`. The scripted expert is :meth:`expert`.
 
     Rewards (``reward_type``):
         * ``"sparse"``: +1 on the step a stage is completed, else 0. The return of an episode is the
@@ -97,6 +138,19 @@ class StageEnv(gym.Env, ABC):
         self.render_mode = render_mode
         self.render_width, self.render_height = int(render_width), int(render_height)
         self.reward_type = reward_type
+        self._init_kwargs: dict[str, Any] = {
+            **self._family_kwargs(),
+            "obs_mode": obs_mode,
+            "depth": self.depth,
+            "width": self.width,
+            "height": self.height,
+            "camera": camera,
+            "render_mode": render_mode,
+            "render_width": self.render_width,
+            "render_height": self.render_height,
+            "reward_type": reward_type,
+        }
+        EzPickle.__init__(self, **self._init_kwargs)
 
         self.model = self._build_model()
         self.model.vis.global_.offwidth = max(self.model.vis.global_.offwidth, self.width, self.render_width)
@@ -116,6 +170,7 @@ class StageEnv(gym.Env, ABC):
         n = self.task.num_stages
         self._stages_done = np.zeros(n, dtype=bool)
         self._elapsed = 0
+        self._episode = 0
         self._needs_reset = True
         self._potential = 0.0
         self._divergence_seen = 0
@@ -152,6 +207,15 @@ class StageEnv(gym.Env, ABC):
     @abstractmethod
     def _stage_progress(self, stage: int) -> float:
         """Shaping term in [0, 1) for the stage being worked on."""
+
+    def _family_kwargs(self) -> dict[str, Any]:
+        """The robot family's own constructor kwargs (set as attributes before ``super().__init__``)."""
+        return {}
+
+    @abstractmethod
+    def expert(self, noise: float = 0.0, mistake: str | None = None, seed: int | None = None) -> Expert:
+        """A scripted expert for the current episode (make it after ``reset``); ``mistake`` names a failure
+        mode that fails one stage on purpose (the negatives reward models must learn to reject)."""
 
     def _after_physics(self) -> None:
         """Called after each control step's physics, before stage checks (e.g. to latch events)."""
@@ -190,6 +254,7 @@ class StageEnv(gym.Env, ABC):
         mujoco.mj_forward(self.model, self.data)
         self._stages_done[:] = False
         self._elapsed = 0
+        self._episode += 1
         self._needs_reset = False
         self._divergence_seen = self._divergence_count()
         self._potential = self._compute_potential()
@@ -200,25 +265,29 @@ class StageEnv(gym.Env, ABC):
             raise RuntimeError(f"{self.task.env_id}: call reset() before step() (and again after an episode ends).")
         action = self._check_action(action)
         previous = self._potential
-        completed, unstable = self._advance(action)
-        if self.reward_type == "sparse":
-            reward = 1.0 if completed >= 0 else 0.0
-        else:
-            reward = self._potential - previous
-
-        terminated = bool(self._stages_done.all())
-        truncated = unstable
-        if terminated or truncated:
-            self._needs_reset = True
+        completed, unstable, terminated = self.simulate(action)
+        reward = env_reward(self.reward_type, completed, previous, self._potential)
         obs = self._get_obs()
-        return obs, float(reward), terminated, truncated, self._info(completed, unstable=unstable)
+        return obs, reward, terminated, unstable, self._info(completed, unstable=unstable)
+
+    def simulate(self, action: np.ndarray, *, check: bool = False) -> SimStep:
+        """One control step of physics and stage tracking, without an observation or info: the planners' step.
+
+        ``action`` must be a float64 array inside the action box (``check=True`` validates and clips it as
+        :meth:`step` does). The state ends exactly as after :meth:`step` with the same action (tests check
+        it bit for bit); the step's reward is :func:`env_reward` of ``completed`` and the change of
+        :attr:`potential`. A step that diverges or completes the task ends the episode, as in :meth:`step`.
+        """
+        if check:
+            action = self._check_action(action)
+        completed, unstable = self._advance(action)
+        terminated = bool(self._stages_done.all())
+        if terminated or unstable:
+            self._needs_reset = True
+        return SimStep(completed, unstable, terminated)
 
     def _advance(self, action: np.ndarray) -> tuple[int, bool]:
-        """One control step on a checked action, without building an observation or info.
-
-        Returns ``(stage completed on this step or -1, physics diverged)``. The state ends exactly
-        as after :meth:`step`, so planners can roll candidates out through it.
-        """
+        """Physics, divergence check and stage tracking of one control step (see :meth:`simulate`)."""
         self._apply_action(action)
         self._simulate()
         self._elapsed += 1
@@ -259,6 +328,76 @@ class StageEnv(gym.Env, ABC):
         """Number of stages done, in order (== index of the stage being worked on)."""
         return int(np.count_nonzero(self._stages_done))
 
+    @property
+    def potential(self) -> float:
+        """``Phi = (stages done + shaping progress of the current stage) / num_stages`` in [0, 1]."""
+        return float(self._potential)
+
+    @property
+    def elapsed_steps(self) -> int:
+        """Control steps since the last reset."""
+        return int(self._elapsed)
+
+    @property
+    def episode(self) -> int:
+        """How many times the env was reset (0 before the first reset)."""
+        return int(self._episode)
+
+    @property
+    def episode_start(self) -> bool:
+        """Whether no step was taken since the last reset."""
+        return self._elapsed == 0 and self._episode > 0
+
+    @property
+    def init_kwargs(self) -> dict[str, Any]:
+        """The constructor kwargs this env was made with (a copy); ``type(env)(**env.init_kwargs)`` is a twin."""
+        return dict(self._init_kwargs)
+
+    def stage_holds(self, stage: int) -> bool:
+        """Whether stage ``stage``'s physical predicate holds now (not latched, unlike ``info["stage"]``)."""
+        self._check_stage(stage)
+        return bool(self._stage_predicate(stage))
+
+    def stage_shaping(self, stage: int) -> float:
+        """Stage ``stage``'s shaping progress now, clipped to [0, 0.999] (the term of :attr:`potential`)."""
+        self._check_stage(stage)
+        return min(max(float(self._stage_progress(stage)), 0.0), 0.999)
+
+    def _check_stage(self, stage: int) -> None:
+        if not 0 <= int(stage) < self.task.num_stages:
+            raise ValueError(f"{self.task.env_id}: stage must be in [0, {self.task.num_stages}); got {stage}.")
+
+    def observe(self) -> Any:
+        """The observation of the current state, as :meth:`step` would return it (fresh arrays)."""
+        obs = self._get_obs()
+        if isinstance(obs, dict):
+            return {k: np.array(v, copy=True) for k, v in obs.items()}
+        return np.array(obs, copy=True)
+
+    def ground_truth(self, completed: int = -1, *, unstable: bool = False) -> dict[str, Any]:
+        """The ``info`` dict of the current state (``completed``: the stage the last step completed, or -1)."""
+        return self._info(completed, unstable=unstable)
+
+    def copy(self, **overrides: Any) -> StageEnv:
+        """A twin env: same class and constructor kwargs (``overrides`` replace some, e.g.
+        ``render_mode=None`` or ``obs_mode="pixels"``), in the same state as this one if it was reset.
+
+        Overrides that change the model (and so the state's size) are refused with a ValueError.
+        """
+        kwargs = {**self._init_kwargs, **overrides}
+        twin = type(self)(**kwargs)
+        twin.reset(seed=0)
+        if twin.get_state().shape != self.get_state().shape:
+            twin.close()
+            raise ValueError(
+                f"{self.task.env_id}: copy({overrides!r}) builds a model with another state size; "
+                "only kwargs that keep the model (obs mode, image size, camera, render mode, reward type) may change."
+            )
+        if self._episode > 0:
+            twin.set_state(self.get_state())
+            twin._episode = self._episode
+        return twin
+
     def _compute_potential(self) -> float:
         k = self.stage
         n = self.task.num_stages
@@ -290,12 +429,21 @@ class StageEnv(gym.Env, ABC):
         )
 
     def set_state(self, state: np.ndarray) -> None:
-        state = np.asarray(state, dtype=np.float64)
+        try:
+            state = np.asarray(state, dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"{self.task.env_id}: set_state expects a flat float array from get_state(); got {type(state).__name__}.") from exc
         expected = self.get_state().shape
         if state.shape != expected:
             raise ValueError(
                 f"{self.task.env_id}: set_state expects a flat array of shape {expected} from get_state() "
                 f"of the same env and kwargs; got shape {state.shape}."
+            )
+        bad = ~np.isfinite(state)
+        if bad.any():
+            raise ValueError(
+                f"{self.task.env_id}: set_state got NaN or inf at index {np.flatnonzero(bad)[:10].tolist()}; "
+                "a state must be finite (pass an array from get_state())."
             )
         n, p = self.task.num_stages, self._physics_size
         set_physics_state(self.model, self.data, state[:p])

@@ -4,14 +4,14 @@ from __future__ import annotations
 
 import math
 from abc import abstractmethod
+from typing import Any
 
 import mujoco
 import numpy as np
 from gymnasium import spaces
-from gymnasium.utils import EzPickle
 
 from stagegym.envs.abb.robot import FINGER_PADS, FINGER_TRAVEL, HOME_QPOS, ArmController, attach_arm
-from stagegym.envs.base import ObsMode, RewardType, StageEnv
+from stagegym.envs.base import StageEnv
 from stagegym.sim.assets import load_spec
 from stagegym.spec import Stage, TaskSpec
 
@@ -69,7 +69,7 @@ def add_target_marker(spec: mujoco.MjSpec, name: str, boxes: list[tuple[tuple[fl
         )
 
 
-class AbbDeskEnv(StageEnv, EzPickle):
+class AbbDeskEnv(StageEnv):
     """The ABB YuMi single arm (IRB 14050 kinematics, parallel-jaw gripper) at a desk.
 
     Action (``control="ee"``, default): Box(-1, 1, (5,)) = tool ``[dx, dy, dz, dyaw, grip]``;
@@ -85,47 +85,12 @@ class AbbDeskEnv(StageEnv, EzPickle):
 
     proprio_dim = 24
 
-    def __init__(
-        self,
-        *,
-        control: str = "ee",
-        obs_mode: ObsMode = "state",
-        depth: bool = False,
-        width: int = 64,
-        height: int = 64,
-        camera: str | None = None,
-        render_mode: str | None = None,
-        render_width: int = 256,
-        render_height: int = 256,
-        reward_type: RewardType = "sparse",
-    ) -> None:
+    def __init__(self, *, control: str = "ee", **kwargs: Any) -> None:
+        """``control``: ``"ee"`` (tool deltas, default) or ``"joint"``; ``kwargs``: :class:`StageEnv`'s."""
         if control not in CONTROL_MODES:
             raise ValueError(f"{self.task.env_id}: control={control!r} is not one of {CONTROL_MODES}.")
         self.control = control
-        EzPickle.__init__(
-            self,
-            control=control,
-            obs_mode=obs_mode,
-            depth=depth,
-            width=width,
-            height=height,
-            camera=camera,
-            render_mode=render_mode,
-            render_width=render_width,
-            render_height=render_height,
-            reward_type=reward_type,
-        )
-        super().__init__(
-            obs_mode=obs_mode,
-            depth=depth,
-            width=width,
-            height=height,
-            camera=camera,
-            render_mode=render_mode,
-            render_width=render_width,
-            render_height=render_height,
-            reward_type=reward_type,
-        )
+        super().__init__(**kwargs)
         self.arm = ArmController(self.model, self.data, control, 1.0 / self.task.control_hz)
         self._pad_ids = np.array([self.model.geom(n).id for n in FINGER_PADS])
         self._desk_id = self.model.geom("desk_top").id
@@ -153,6 +118,9 @@ class AbbDeskEnv(StageEnv, EzPickle):
     task_obs_dim: int = 0
 
     # ---------------------------------------------------------------- StageEnv hooks
+    def _family_kwargs(self) -> dict[str, Any]:
+        return {"control": self.control}
+
     def _build_model(self) -> mujoco.MjModel:
         spec = load_spec("abb/desk.xml")
         attach_arm(spec)

@@ -8,7 +8,7 @@ import pytest
 import torch
 from gymnasium import spaces
 
-from stagegym.baselines.base import Budget
+from stagegym.contracts import Budget
 from stagegym.baselines.bc import BCAgent
 from stagegym.baselines.bco import BCOAgent, _pairs, collect_interaction
 from stagegym.baselines.demos import collect_expert_demos, state_env_factory

@@ -7,14 +7,14 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from stagegym.baselines import Budget
-from stagegym.baselines.cem import (
+from stagegym.contracts import Budget
+from stagegym.envs.base import env_reward
+from stagegym.baselines.planning import (
     CEMAgent,
     CEMConfig,
     CEMPlanner,
     StageLoop,
     StageLoopConfig,
-    lean_step,
     oracle_judge,
     oracle_stage_reward,
 )
@@ -44,7 +44,7 @@ def _episode(env: gym.Env, planner, seed: int, max_steps: int = 200):
 
 # ---------------------------------------------------------------------- exactness of the model
 @pytest.mark.parametrize("reward_type", ["dense", "sparse"])
-def test_lean_step_is_bit_identical_to_env_step(reward_type):
+def test_simulate_is_bit_identical_to_env_step(reward_type):
     """The planner's lean stepping must leave the same state and reward as StageEnv.step, including
     the steps on which stages complete (the expert completes all three)."""
     a = gym.make(ENV_ID, reward_type=reward_type).unwrapped
@@ -58,9 +58,9 @@ def test_lean_step_is_bit_identical_to_env_step(reward_type):
         # a few random (partly out-of-range, clipped) actions first, then the closed-loop expert
         action = expert.act(obs) if t >= 5 else rng.uniform(-1.5, 1.5, 5).astype(np.float32)
         obs, reward, terminated, _, info = a.step(action)
-        phi = b._potential
-        completed, unstable, term_b = lean_step(b, np.clip(np.asarray(action, np.float64), -1, 1))
-        lean_reward = (1.0 if completed >= 0 else 0.0) if reward_type == "sparse" else b._potential - phi
+        phi = b.potential
+        completed, unstable, term_b = b.simulate(np.clip(np.asarray(action, np.float64), -1, 1))
+        lean_reward = env_reward(reward_type, completed, phi, b.potential)
         assert np.array_equal(a.get_state(), b.get_state()), f"state differs after step {t}"
         assert lean_reward == reward
         assert (completed, unstable, term_b) == (info["stage_completed"], info["sim_unstable"], terminated)
@@ -152,6 +152,7 @@ class _BallToTarget(RewardModel):
     """A stand-in learned reward on state observations: minus the ball's distance to the target."""
 
     name = "ball-to-target"
+    obs_keys = ("state",)
 
     def __init__(self) -> None:
         self.batches: list[int] = []
@@ -159,10 +160,10 @@ class _BallToTarget(RewardModel):
     def fit(self, dataset):
         return self
 
-    def score(self, observations):
-        obs = np.asarray(observations)
+    def score(self, observations, state):
+        obs = np.asarray(observations["state"])
         self.batches.append(len(obs))
-        return RewardOutput(reward=-np.linalg.norm(obs[:, 20:22] - obs[:, 26:28], axis=1))
+        return RewardOutput(reward=-np.linalg.norm(obs[:, 20:22] - obs[:, 26:28], axis=1)), state
 
     def save(self, path):
         raise NotImplementedError
@@ -176,9 +177,10 @@ def test_learned_reward_is_scored_in_one_batch_per_round():
     model = _BallToTarget()
     env = LearnedReward(gym.make(ENV_ID), model)
     obs, _ = env.reset(seed=0)
+    assert model.batches == [1]  # the reset observation
     planner = CEMPlanner(env, CEMConfig(**SMALL, scoring="terminal"))
     planner.plan(obs)
-    assert model.batches == [SMALL["population"]] * SMALL["iterations"]
+    assert model.batches == [1] + [SMALL["population"]] * SMALL["iterations"]
     # and the planner's scores are the model's reward of the candidates' last states
     assert planner.last_plan.best_score <= 0.0
 

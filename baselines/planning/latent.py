@@ -20,8 +20,8 @@ is that stage's *instruction image*.
 Planning (:class:`LatentCEMPlanner`): encode the current frame, roll the dynamics means forward
 for every candidate action sequence in one batched torch call, and score with the negative latent
 distance to the encoded instruction image of the current stage (or a provided reward head on the
-predicted latents). The CEM search itself is the sim planner's (:func:`~stagegym.baselines.cem.cem_search`);
-the stage-wise loop too (:class:`~stagegym.baselines.cem.StageLoop`), with a latent stage
+predicted latents). The CEM search itself is the sim planner's (:func:`~stagegym.baselines.planning.cem_search`);
+the stage-wise loop too (:class:`~stagegym.baselines.planning.StageLoop`), with a latent stage
 classifier ``exp(-(d / scale)^2)`` of the distance ``d`` to the stage's goal latent (``scale`` is
 the median distance of the demonstration frames to it) and the oracle judge by default.
 
@@ -45,8 +45,8 @@ import torch
 from torch import nn
 from torch.distributions import Normal, kl_divergence
 
-from stagegym.baselines.base import Agent, Budget, EnvFactory, Policy
-from stagegym.baselines.cem import (
+from stagegym.contracts import Agent, Budget, EnvFactory, Policy
+from stagegym.baselines.planning import (
     CEMConfig,
     Judge,
     StageLoop,

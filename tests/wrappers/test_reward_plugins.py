@@ -14,7 +14,7 @@ def test_builtins_are_registered_as_entry_points():
 
 
 def test_unknown_reward_lists_the_registered_ones():
-    with pytest.raises(KeyError, match=r"unknown reward 'nope'; registered: \[.*'dense'.*'sparse'"):
+    with pytest.raises(KeyError, match=r"unknown reward 'nope'; registered: .*dense, sparse"):
         make_reward("nope", gym.make("stagegym/PushBall-v0"))
 
 

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 import torch
 
-from stagegym.baselines import Budget
-from stagegym.baselines.cem import CEMConfig, StageLoopConfig
-from stagegym.baselines.latent import (
+from stagegym.contracts import Budget
+from stagegym.baselines.planning import CEMConfig, StageLoopConfig
+from stagegym.baselines.planning.latent import (
     LatentAgentConfig,
     LatentCEMAgent,
     LatentModel,
