@@ -1,4 +1,5 @@
-"""Demonstrations on disk: record (:func:`collect`), store and read (:func:`load`), instruction images.
+"""Demonstrations: record to disk (:func:`collect`) or in memory (:func:`record_rollouts`), store and
+read (:func:`load`), instruction images.
 
 One HDF5 format for every dataset (see :mod:`stagegym.data.dataset`): expert episodes and negatives
 (mistake modes, random actions), each step's camera image, depth, state, action and ground-truth
@@ -6,7 +7,7 @@ labels (stage, terminal, stage events), with the env id, kwargs, camera and imag
 that a dataset made for another task or resolution is refused with a clear error.
 """
 
-from stagegym.data.collect import CollectStats, collect, negative_plan
+from stagegym.data.collect import CollectStats, collect, negative_plan, record_rollouts
 from stagegym.data.dataset import (
     FORMAT,
     FORMAT_VERSION,
@@ -17,6 +18,7 @@ from stagegym.data.dataset import (
     DatasetWriter,
     Episode,
     Frames,
+    Transitions,
     load,
 )
 from stagegym.data.instructions import InstructionSet, instruction_images
@@ -33,8 +35,10 @@ __all__ = [
     "Episode",
     "Frames",
     "InstructionSet",
+    "Transitions",
     "collect",
     "instruction_images",
     "load",
     "negative_plan",
+    "record_rollouts",
 ]

@@ -1,4 +1,9 @@
-"""Record demonstrations to disk: expert episodes, and the negatives a learned reward must reject.
+"""Record demonstrations: expert episodes, and the negatives a learned reward must reject.
+
+:func:`collect` writes them to an HDF5 file (``stagegym demos collect``); :func:`record_rollouts`
+returns the same episodes as an in-memory :class:`~stagegym.data.Dataset`, for agents that record
+their own demonstrations in ``learn`` (behaviour cloning, BCO, TCN, the latent model). Both use one
+recorder, so an episode recorded either way holds the same arrays and labels for the same seed.
 
 Negatives are episodes of the expert's mistake modes (the right motions without the outcome, or the
 outcome reached the wrong way; each fails the stage it targets) and random-action trajectories. Each
@@ -9,7 +14,7 @@ the reward models use as classes and the evaluation as truth; the models never s
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -17,7 +22,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from stagegym.data.dataset import DatasetMeta, DatasetWriter, Episode
+from stagegym.contracts import EnvFactory
+from stagegym.data.dataset import Dataset, DatasetMeta, DatasetWriter, Episode
 
 
 @dataclass(frozen=True)
@@ -159,7 +165,101 @@ def collect(
     return CollectStats(Path(out), len(plan), frames, time.perf_counter() - t0, kinds, expert_failures)
 
 
-def _record(env: gym.Env, kind: str, seed: int, position: int, noise: float, max_steps: int) -> Episode:
+def record_rollouts(
+    make_env: EnvFactory,
+    episodes: int | Sequence[str],
+    *,
+    kind: str = "expert",
+    seed: int = 0,
+    noise: float = 0.0,
+    pixels: bool = True,
+    depth: bool = False,
+    successful_only: bool = True,
+    max_tries: int | None = None,
+    max_steps: int | None = None,
+    step_budget: int | None = None,
+) -> Dataset:
+    """Record episodes of the env's scripted expert (or its mistakes, or random actions) in memory.
+
+    Args:
+        make_env: makes the env to record from (any obs mode; the agent's own factory does).
+        episodes: how many episodes of ``kind``, or the kind of each episode in order
+            (``["expert"] * 4 + ["random"] * 4``). Kinds: ``expert``, ``mistake:<mode>``, ``random``.
+        seed: episode ``i`` (in recording order, retries included) is reset with ``seed + i``, as in
+            :func:`collect`, so both give the same episode for the same seed.
+        noise: Gaussian action noise of the expert and its mistakes.
+        pixels: keep camera frames: the observation's, or the observation camera's
+            (``env.unwrapped.camera_frame()``) when the env observes states only.
+        depth: keep depth images (the env must be made with ``depth=True``).
+        successful_only: drop failed expert episodes and try the next seed, up to ``max_tries``
+            (default ``3 * episodes``) failures.
+        max_steps: cap on each episode (default: the env's time limit).
+        step_budget: stop once this many steps are recorded in all (the episode running then is cut,
+            as a time limit would cut it): data collection counted against an agent's env-step budget.
+    """
+    import stagegym  # noqa: F401  (registers the ids)
+
+    plan = [kind] * int(episodes) if isinstance(episodes, (int, np.integer)) else list(episodes)
+    for k in plan:
+        if k not in ("expert", "random") and not k.startswith("mistake:"):
+            raise ValueError(f"unknown episode kind {k!r}; use 'expert', 'mistake:<mode>' or 'random'.")
+    env = make_env()
+    try:
+        base = env.unwrapped
+        task = base.task
+        if depth and not getattr(base, "depth", False):
+            raise ValueError("depth=True needs an env made with depth=True (and obs_mode 'pixels' or 'pixels+state').")
+        limit = env.spec.max_episode_steps if env.spec is not None and env.spec.max_episode_steps else task.max_episode_steps
+        cap = int(min(limit, max_steps) if max_steps else limit)
+        experts = plan.count("expert")
+        max_tries = max_tries if max_tries is not None else 3 * max(experts, 1)
+        meta = DatasetMeta(
+            env_id=task.env_id,
+            env_kwargs=base.init_kwargs,
+            camera=base.camera,
+            width=base.width,
+            height=base.height,
+            stage_names=task.stage_names,
+            code_version=f"stagegym {stagegym.__version__}",
+        )
+        out: list[Episode] = []
+        failures = 0
+        used = 0
+        next_seed = seed
+        for k in plan:
+            while True:
+                left = cap if step_budget is None else min(cap, step_budget - used)
+                if left <= 0:
+                    return Dataset.from_episodes(meta, out)
+                ep = _record(env, k, next_seed, len(out), noise, left, pixels=pixels, depth=depth)
+                next_seed += 1
+                used += ep.num_steps
+                if k != "expert" or ep.success or not successful_only:
+                    break
+                failures += 1
+                if failures >= max_tries:
+                    raise RuntimeError(
+                        f"{task.env_id}: the expert failed {failures} episodes (noise={noise}); lower `noise`, "
+                        "raise `max_tries` or pass successful_only=False."
+                    )
+            out.append(ep)
+        return Dataset.from_episodes(meta, out)
+    finally:
+        env.close()
+
+
+def _observation(obs: Any, base: Any, pixels: bool, depth: bool) -> tuple[np.ndarray | None, np.ndarray | None, np.ndarray | None]:
+    """``(pixels, depth, state)`` of one observation of any obs mode, each None when not kept/observed."""
+    src = obs if isinstance(obs, dict) else ({"pixels": obs} if np.ndim(obs) == 3 else {"state": obs})
+    image = None
+    if pixels:
+        image = src["pixels"] if "pixels" in src else base.camera_frame()
+    return image, (src["depth"] if depth else None), src.get("state")
+
+
+def _record(
+    env: gym.Env, kind: str, seed: int, position: int, noise: float, max_steps: int, *, pixels: bool = True, depth: bool = True
+) -> Episode:
     obs, info = env.reset(seed=seed)
     base = env.unwrapped
     if kind == "random":
@@ -174,9 +274,10 @@ def _record(env: gym.Env, kind: str, seed: int, position: int, noise: float, max
     steps: dict[str, list] = {k: [] for k in ("actions", "rewards", "terminations", "truncations", "stage_completed")}
 
     def keep(o, inf) -> None:
-        cols["pixels"].append(o["pixels"])
-        cols["depth"].append(o["depth"])
-        cols["state"].append(o["state"])
+        image, dep, state = _observation(o, base, pixels, depth)
+        cols["pixels"].append(image)
+        cols["depth"].append(dep)
+        cols["state"].append(state)
         cols["stage"].append(inf["stage"])
         cols["terminal"].append(inf["is_success"])
         cols["stages_done"].append(inf["stages_done"])
@@ -201,9 +302,9 @@ def _record(env: gym.Env, kind: str, seed: int, position: int, noise: float, max
         seed=seed,
         success=bool(info["is_success"]),
         noise=float(noise),
-        pixels=np.stack(cols["pixels"]).astype(np.uint8),
-        depth=np.stack(cols["depth"]).astype(np.float32),
-        state=np.stack(cols["state"]).astype(np.float32),
+        pixels=_stack(cols["pixels"], np.uint8),
+        depth=_stack(cols["depth"], np.float32),
+        state=_stack(cols["state"], np.float32),
         actions=np.stack(steps["actions"]).astype(np.float32),
         rewards=np.asarray(steps["rewards"], dtype=np.float32),
         terminations=np.asarray(steps["terminations"], dtype=bool),
@@ -213,6 +314,10 @@ def _record(env: gym.Env, kind: str, seed: int, position: int, noise: float, max
         stage_completed=np.asarray(steps["stage_completed"], dtype=np.int64),
         stages_done=np.stack(cols["stages_done"]).astype(bool),
     )
+
+
+def _stack(parts: list, dtype: type) -> np.ndarray | None:
+    return None if parts[0] is None else np.stack(parts).astype(dtype)
 
 
 class _Progress:

@@ -27,6 +27,11 @@ the agent saw before ``actions[t]`` and ``infos/*[t]`` label that observation.
 
 Each episode is written and flushed as soon as it ends, so a collection that is killed keeps every
 episode finished before the kill (``complete`` stays False in that file).
+
+The same :class:`Dataset` also lives in memory only (:meth:`Dataset.from_episodes`, made by
+:func:`stagegym.data.record_rollouts`): the imitation baselines record the demonstrations they train
+on in their ``learn`` call and read them through the same type as a file. Such episodes may lack
+``pixels`` (a state-only recording); files always have them.
 """
 
 from __future__ import annotations
@@ -131,13 +136,16 @@ def _str(value: Any) -> str:
 
 @dataclass
 class Episode:
-    """One recorded episode; arrays as described in the module docstring (T steps, T+1 observations)."""
+    """One recorded episode; arrays as described in the module docstring (T steps, T+1 observations).
+
+    ``pixels`` is None only for in-memory episodes recorded without images (``record_rollouts(pixels=False)``).
+    """
 
     id: int
     kind: str
     seed: int
     success: bool
-    pixels: np.ndarray
+    pixels: np.ndarray | None
     depth: np.ndarray | None
     state: np.ndarray | None
     actions: np.ndarray
@@ -152,11 +160,10 @@ class Episode:
 
     def __post_init__(self) -> None:
         t = len(self.actions)
-        per_obs = {"pixels": self.pixels, "stage": self.stage, "terminal": self.terminal, "stages_done": self.stages_done}
-        if self.depth is not None:
-            per_obs["depth"] = self.depth
-        if self.state is not None:
-            per_obs["state"] = self.state
+        per_obs = {"stage": self.stage, "terminal": self.terminal, "stages_done": self.stages_done}
+        for name in ("pixels", "depth", "state"):
+            if getattr(self, name) is not None:
+                per_obs[name] = getattr(self, name)
         for name, arr in per_obs.items():
             if len(arr) != t + 1:
                 raise DatasetError(f"episode {self.id}: {name} has {len(arr)} entries, expected {t + 1} (one per observation).")
@@ -170,7 +177,13 @@ class Episode:
 
     @property
     def num_frames(self) -> int:
-        return int(len(self.pixels))
+        return int(len(self.stage))
+
+    @property
+    def progress(self) -> np.ndarray:
+        """``t / T`` of each observation, 0 at the reset frame and 1 at the last: the time axis a
+        progress-indexed reward (TCN) compares episodes of different lengths on."""
+        return np.arange(self.num_frames, dtype=np.float64) / max(self.num_steps, 1)
 
     @property
     def is_expert(self) -> bool:
@@ -216,8 +229,28 @@ class Frames:
 
 
 @dataclass
+class Transitions:
+    """The steps of a selection of episodes as ``(obs, action, next_obs)`` rows, in episode order.
+
+    ``obs[i]`` is the state observation before ``actions[i]`` and ``next_obs[i]`` the one after;
+    ``episode[i]`` is the episode id and ``t[i]`` the step within it: what behaviour cloning and
+    inverse-dynamics models train on.
+    """
+
+    obs: np.ndarray
+    actions: np.ndarray
+    next_obs: np.ndarray
+    episode: np.ndarray
+    t: np.ndarray
+
+    def __len__(self) -> int:
+        return int(len(self.actions))
+
+
+@dataclass
 class Dataset:
-    """A loaded demonstrations file: its metadata and episodes (in memory)."""
+    """Demonstrations: metadata and episodes, loaded from a file (:func:`load`) or recorded in memory
+    (:meth:`from_episodes`)."""
 
     meta: DatasetMeta
     episodes: list[Episode]
@@ -227,6 +260,19 @@ class Dataset:
 
     def __len__(self) -> int:
         return len(self.episodes)
+
+    @classmethod
+    def from_episodes(cls, meta: DatasetMeta, episodes: Sequence[Episode]) -> Dataset:
+        """A dataset held in memory only (``path`` None). Episode ids must be unique: frames are told
+        apart by them (:meth:`frames`), so two episodes with one id would read as one."""
+        ids = [ep.id for ep in episodes]
+        if len(set(ids)) != len(ids):
+            raise DatasetError(f"episode ids must be unique, got {ids}; number the episodes by position.")
+        return cls(meta, list(episodes), None, True)
+
+    def expert(self) -> Dataset:
+        """The successful expert episodes only (what imitation and time-contrastive models learn from)."""
+        return Dataset(self.meta, [ep for ep in self.episodes if ep.is_expert and ep.success], self.path, self.complete, self.extra)
 
     def __iter__(self) -> Iterator[Episode]:
         return iter(self.episodes)
@@ -251,6 +297,20 @@ class Dataset:
     def select(self, ids: Sequence[int] | np.ndarray) -> Dataset:
         """The episodes with the given positions (not ids), same metadata: for cross-validation splits."""
         return Dataset(self.meta, [self.episodes[int(i)] for i in ids], self.path, self.complete, self.extra)
+
+    def transitions(self) -> Transitions:
+        """Every step of every episode as state transitions (the episodes need ``state``)."""
+        if not self.episodes:
+            raise DatasetError("the dataset has no episodes; record some with `record_rollouts` or `stagegym demos collect`.")
+        if any(ep.state is None for ep in self.episodes):
+            raise DatasetError("transitions need state observations; load the file with load_state=True.")
+        return Transitions(
+            obs=np.concatenate([ep.state[:-1] for ep in self.episodes]).astype(np.float32),
+            actions=np.concatenate([ep.actions for ep in self.episodes]).astype(np.float32),
+            next_obs=np.concatenate([ep.state[1:] for ep in self.episodes]).astype(np.float32),
+            episode=np.concatenate([np.full(ep.num_steps, ep.id, dtype=np.int64) for ep in self.episodes]),
+            t=np.concatenate([np.arange(ep.num_steps, dtype=np.int64) for ep in self.episodes]),
+        )
 
     def frames(self, keys: Sequence[str] = ("pixels", "depth")) -> Frames:
         """Concatenate the observations named in ``keys`` (those the episodes have) with their labels."""
@@ -312,6 +372,8 @@ class DatasetWriter:
         g = self._file["episodes"].create_group(str(self.num_episodes))
         g.attrs.update({"id": int(ep.id), "kind": ep.kind, "seed": int(ep.seed), "success": bool(ep.success),
                         "total_steps": ep.num_steps, "noise": float(ep.noise)})  # fmt: skip
+        if ep.pixels is None:
+            raise DatasetError(f"episode {ep.id} has no pixels; a file needs them: record with pixels=True.")
         obs = g.create_group("observations")
         self._image(obs, "pixels", ep.pixels.astype(np.uint8, copy=False))
         if ep.depth is not None:
