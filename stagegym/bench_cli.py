@@ -79,7 +79,7 @@ def _fail(msg: str) -> typer.Exit:
 def bench(**kwargs: Any) -> None:
     """Run a benchmark grid (env x reward x agent x seed), append one JSON record per finished run,
     then write the report and print the main table. No arguments: the quick grid into runs/quick/."""
-    from stagegym.bench.agents import AgentUnavailable
+    from stagegym.plugins import PluginError
 
     config_path = kwargs.pop("config")
     list_agents, print_config = kwargs.pop("list_agents"), kwargs.pop("print_config")
@@ -95,12 +95,12 @@ def bench(**kwargs: Any) -> None:
         console.print(config_toml(cfg), markup=False, highlight=False)
         return
 
-    from stagegym.bench.runner import plan_bench, run_bench
+    from stagegym.bench.run import plan_bench, run_bench
 
     t0 = time.perf_counter()
     try:
         plan = plan_bench(cfg)
-    except (ValueError, FileExistsError, AgentUnavailable) as exc:
+    except (ValueError, FileExistsError, FileNotFoundError, PluginError) as exc:
         raise _fail(str(exc)) from None
     cfg = plan.config
     for name, why in plan.skipped_agents.items():
@@ -169,14 +169,15 @@ def _print_table(rep: Any) -> None:
 
 
 def _print_agents() -> None:
-    from stagegym.bench.agents import agent_available, known_agents
+    """The ``stagegym.agents`` entry points with each class's cost and doc, and why one does not import."""
+    from stagegym.bench.agents import list_agents
 
-    table = Table(title="agents (stagegym bench --agent NAME)")
-    for col in ("name", "target", "kwargs", "imports", "what"):
+    table = Table(title="agents (stagegym bench --agent NAME, or --agent package.module:Class)")
+    for col in ("name", "target", "cost", "imports", "what"):
         table.add_column(col)
-    for name, spec in known_agents().items():
-        ok, why = agent_available(name)
-        table.add_row(name, spec.target, str(spec.kwargs or ""), "[green]yes[/]" if ok else f"[red]no[/] ({why.split('(')[-1].rstrip(').')[:60]})", spec.doc)
+    for row in list_agents():
+        imports = "[green]yes[/]" if row.imports else "[red]no[/]"
+        table.add_row(row.name, row.target, "" if row.cost is None else str(row.cost), imports, row.doc or row.error)
     console.print(table)
 
 

@@ -4,14 +4,18 @@
 from Python::
 
     from stagegym.bench.config import make_config
-    from stagegym.bench.runner import run_bench
+    from stagegym.bench.run import run_bench
     from stagegym.bench.report import write_report
 
     cfg = make_config(env=["PushBall"], agent=["expert", "random"], seeds=[0, 1], out="results/demo.jsonl")
     result = run_bench(cfg)
     write_report(result.out)
 
-Submodules: ``config`` (the grid dataclass and run keys), ``agents`` (lazy agent registry, random and
-expert agents), ``runner`` (execution: processes or Ray), ``store`` (crash-safe JSONL), ``metrics``
-(Spearman, IQM, stratified bootstrap), ``report`` (tables and plots). Nothing heavy is imported here.
+Submodules, one job each: ``config`` (the grid dataclass and run keys), ``agents`` (agents through the
+``stagegym.agents`` entry points), ``run`` (planning and dispatch: processes or Ray), ``execute`` (one
+run: env, training, evaluation), ``provenance`` (code version and host of a record), ``progress`` (the
+live view), ``store`` (crash-safe JSONL), ``metrics`` (Spearman, IQM, stratified bootstrap),
+``methods`` (records grouped into methods and cells), ``tables``, ``plots`` and ``report`` (the files
+``stagegym report`` writes). Nothing heavy is imported here. The reference agents ``random`` and
+``expert`` live in :mod:`stagegym.baselines.reference`.
 """

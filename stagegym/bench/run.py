@@ -1,0 +1,248 @@
+"""Run a benchmark grid: plan it, dispatch its runs to processes or Ray, and append one record per
+finished run to the results file.
+
+The parent process is the only writer of the results file; workers return records (from
+:func:`stagegym.bench.execute.execute_run`). So a run is recorded exactly when it has finished, a kill
+of the bench at any moment loses only runs in flight, and ``--resume`` (the default) continues from
+the file.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import multiprocessing as mp
+import os
+import signal
+import threading
+import time
+from collections.abc import Callable
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from stagegym.bench.config import DEFAULT_AGENTS, BenchConfig, RunSpec, expand, resolve_env, resolve_reward
+from stagegym.bench.execute import error_record, execute_run, run_env_kwargs
+from stagegym.bench.progress import BenchProgress
+from stagegym.bench.store import append_record, done_keys, move_aside, read_records
+
+#: testing hook: the bench SIGKILLs itself after appending this many records (a real, uncatchable kill)
+CRASH_ENV_VAR = "STAGEGYM_BENCH_CRASH_AFTER"
+
+OnRecord = Callable[[dict[str, Any]], None]
+
+
+# ---------------------------------------------------------------------- planning
+@dataclass
+class Plan:
+    """The grid after name resolution: all runs, the ones still to do, and agents left out."""
+
+    config: BenchConfig
+    runs: list[RunSpec]
+    todo: list[RunSpec]
+    skipped_agents: dict[str, str] = field(default_factory=dict)
+    existing: list[dict[str, Any]] = field(default_factory=list)
+    moved_to: Path | None = None
+
+
+def plan_bench(cfg: BenchConfig) -> Plan:
+    """Resolve envs, rewards and agents (clear errors listing the known names), check each reward's env
+    kwargs against the grid's, expand the grid and drop runs already recorded.
+
+    Agents that do not import are skipped with a note when the agent list is the built-in default (the
+    quick grid runs with whatever exists); an explicitly requested agent that does not import is a
+    :class:`~stagegym.plugins.PluginError`."""
+    from stagegym.bench.agents import agent_available, load_agent_class
+    from stagegym.plugins import PluginError
+
+    cfg = dataclasses.replace(cfg, env=[resolve_env(e) for e in cfg.env], reward=[resolve_reward(r) for r in cfg.reward])
+    skipped: dict[str, str] = {}
+    costs: dict[str, int] = {}
+    default_agents = list(cfg.agent) == list(DEFAULT_AGENTS)
+    for name in cfg.agent:
+        ok, why = agent_available(name)
+        if ok:
+            costs[name] = int(load_agent_class(name).cost)
+        elif default_agents:
+            skipped[name] = why
+        else:
+            raise PluginError(f"{why} Or drop {name!r} from --agent.")
+    if not costs:
+        raise PluginError(f"no agent of {cfg.agent} imports: " + "; ".join(skipped.values()))
+    runs = expand(cfg, agents=list(costs))
+    runs.sort(key=lambda s: -costs[s.agent])  # stable: long runs first, so workers end together
+    _check_env_kwargs(runs)
+
+    out = cfg.out_path
+    moved = None
+    if cfg.overwrite:
+        moved = move_aside(out)
+        existing: list[dict[str, Any]] = []
+    else:
+        existing = read_records(out, repair=True)
+        if existing and not cfg.resume:
+            raise FileExistsError(
+                f"{out} already has {len(existing)} records; pass --resume to skip the runs it has, "
+                "--overwrite to move it aside and start again, or --out for another file."
+            )
+    done = done_keys(existing)
+    todo = [s for s in runs if s.key not in done]
+    return Plan(cfg, runs, todo, skipped, existing, moved)
+
+
+def _check_env_kwargs(runs: list[RunSpec]) -> None:
+    """Merge every distinct (env_kwargs, reward, reward_kwargs) once, so a conflict between the grid and
+    a reward is a ValueError before any run starts rather than one failed record per seed."""
+    seen: set[str] = set()
+    for spec in runs:
+        key = json.dumps([spec.env_kwargs, spec.reward, spec.reward_kwargs], sort_keys=True, default=str)
+        if key not in seen:
+            seen.add(key)
+            run_env_kwargs(spec.env_kwargs, spec.reward, spec.reward_kwargs)
+
+
+# ---------------------------------------------------------------------- execution
+@dataclass
+class BenchResult:
+    """What a bench invocation did."""
+
+    out: Path
+    planned: int
+    already_done: int
+    new_records: list[dict[str, Any]]
+    seconds: float
+    skipped_agents: dict[str, str]
+    interrupted: bool = False
+
+    @property
+    def failed(self) -> list[dict[str, Any]]:
+        return [r for r in self.new_records if r.get("status") != "ok"]
+
+
+def run_bench(
+    cfg: BenchConfig,
+    *,
+    plan: Plan | None = None,
+    console: Any = None,
+    show_progress: bool = True,
+) -> BenchResult:
+    """Run the grid's missing runs and append their records to ``cfg.out_path``."""
+    from rich.console import Console
+
+    console = console or Console()
+    plan = plan or plan_bench(cfg)
+    cfg = plan.config  # names resolved
+    out = cfg.out_path
+    config_dict = cfg.to_dict()
+    log_root = str(cfg.log_root) if cfg.log_root else None
+    crash_after = int(os.environ.get(CRASH_ENV_VAR, "0") or 0)
+    new: list[dict[str, Any]] = []
+    t0 = time.perf_counter()
+
+    def on_record(rec: dict[str, Any]) -> None:
+        append_record(out, rec)
+        new.append(rec)
+        if crash_after and len(new) >= crash_after:
+            os.kill(os.getpid(), signal.SIGKILL)
+
+    interrupted = False
+    with BenchProgress(console, len(plan.runs), len(plan.runs) - len(plan.todo), enabled=show_progress) as progress:
+        try:
+            if not plan.todo:
+                pass
+            elif cfg.backend == "ray":
+                _run_ray(cfg, plan.todo, log_root, config_dict, on_record, progress)
+            elif cfg.workers == 0:
+                for spec in plan.todo:
+                    progress.running([spec])
+                    rec = execute_run(spec, log_root=log_root, config=config_dict, backend="inline")
+                    on_record(rec)
+                    progress.finished(spec, rec)
+            else:
+                _run_pool(cfg, plan.todo, log_root, config_dict, on_record, progress)
+        except KeyboardInterrupt:
+            interrupted = True
+            console.print(f"[yellow]interrupted: {len(new)} runs recorded in {out}; run the same command again to resume.[/]")
+    return BenchResult(out, len(plan.runs), len(plan.runs) - len(plan.todo), new, time.perf_counter() - t0, plan.skipped_agents, interrupted)
+
+
+def _worker_init(parent_pid: int) -> None:
+    """Pool worker setup: one BLAS/torch thread per worker (the workers *are* the parallelism), and a
+    watchdog that exits when the parent dies (a SIGKILLed bench must not leave orphans training)."""
+    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
+
+    def watch() -> None:
+        while True:
+            time.sleep(0.5)
+            if os.getppid() != parent_pid:
+                os._exit(1)
+
+    threading.Thread(target=watch, name="parent-watchdog", daemon=True).start()
+
+
+def _run_pool(
+    cfg: BenchConfig, todo: list[RunSpec], log_root: str | None, config_dict: dict[str, Any], on_record: OnRecord, progress: BenchProgress
+) -> None:
+    ctx = mp.get_context("spawn")  # fork would copy MuJoCo/GL state and torch threads into children
+    workers = min(cfg.workers, len(todo))
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init, initargs=(os.getpid(),))
+    try:
+        futures: dict[Future, RunSpec] = {
+            pool.submit(execute_run, spec, log_root=log_root, config=config_dict, backend="local"): spec for spec in todo
+        }
+        pending = set(futures)
+        while pending:
+            progress.running([futures[f] for f in pending if f.running()][:workers])
+            finished, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
+            for fut in finished:
+                spec = futures[fut]
+                try:
+                    rec = fut.result()
+                except Exception as exc:  # noqa: BLE001 - e.g. a worker killed by the OS
+                    rec = error_record(spec, exc, config_dict, "local")
+                on_record(rec)
+                progress.finished(spec, rec)
+    except BaseException:
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True)
+
+
+def _run_ray(
+    cfg: BenchConfig, todo: list[RunSpec], log_root: str | None, config_dict: dict[str, Any], on_record: OnRecord, progress: BenchProgress
+) -> None:
+    """One Ray task per run. A local Ray gets ``workers`` CPUs; with ``address`` the cluster's nodes
+    must have stagegym installed (same version: the records say which one ran)."""
+    try:
+        import ray
+    except ImportError as exc:
+        raise ImportError("--backend ray needs Ray: pip install 'ray>=2.9' (or use the local backend).") from exc
+    started = False
+    if not ray.is_initialized():
+        if cfg.address:
+            ray.init(address=cfg.address, log_to_driver=False)
+        else:
+            ray.init(num_cpus=max(1, cfg.workers), include_dashboard=False, log_to_driver=False)
+        started = True
+    try:
+        remote = ray.remote(num_cpus=1, max_retries=0)(execute_run)
+        refs = {remote.remote(spec, log_root=log_root, config=config_dict, backend="ray"): spec for spec in todo}
+        while refs:
+            progress.in_flight(len(refs))
+            ready, _ = ray.wait(list(refs), num_returns=1, timeout=0.5)
+            for ref in ready:
+                spec = refs.pop(ref)
+                try:
+                    rec = ray.get(ref)
+                except Exception as exc:  # noqa: BLE001 - a dead worker / node
+                    rec = error_record(spec, exc, config_dict, "ray")
+                on_record(rec)
+                progress.finished(spec, rec)
+    finally:
+        if started:
+            ray.shutdown()
+
+
+__all__ = ["CRASH_ENV_VAR", "BenchResult", "Plan", "plan_bench", "run_bench"]
