@@ -1,7 +1,7 @@
 """`stagegym bench`: grid expansion, records, crash-safe resume, the Ray backend, names and flags.
 
-The runs use the two agents of stagegym.bench.agents (random, expert), which need nothing but the
-env, with 1-2 evaluation episodes, so the whole file takes well under a minute.
+The runs use the reference agents of stagegym.baselines.reference (random, expert), which need nothing
+but the env, with 1-2 evaluation episodes, so the whole file takes well under a minute.
 """
 
 from __future__ import annotations
@@ -13,19 +13,19 @@ import signal
 import subprocess
 import sys
 import warnings
+from importlib.metadata import EntryPoint
 from pathlib import Path
 
 import pytest
 from typer.testing import CliRunner
 
-from stagegym.bench import agents as bench_agents
-from stagegym.bench import runner as bench_runner
-from stagegym.bench.agents import AgentUnavailable, make_agent
-from stagegym.bench.config import RunSpec, load_toml, make_config, parse_seeds
-from stagegym.bench.runner import CRASH_ENV_VAR, plan_bench, run_bench
+from stagegym import plugins
+from stagegym.bench.agents import make_agent
+from stagegym.bench.config import DEFAULT_AGENTS, RunSpec, load_toml, make_config, parse_seeds
+from stagegym.bench.run import CRASH_ENV_VAR, plan_bench, run_bench
 from stagegym.bench.store import TruncatedRecordWarning, append_record, read_records
 from stagegym.bench_cli import app
-
+from stagegym.plugins import PluginError
 
 
 def small_config(tmp_path: Path, **kw):
@@ -150,21 +150,29 @@ def test_unknown_names_list_the_known_ones(tmp_path):
         plan_bench(small_config(tmp_path, env=["Nope"]))
     with pytest.raises(ValueError, match=r"registered: \['dense', 'sparse'"):
         plan_bench(small_config(tmp_path, reward=["nope"]))
-    with pytest.raises(ValueError, match="known: .*expert.*random"):
+    with pytest.raises(PluginError, match="unknown agent 'nope'; registered: .*expert.*random"):
         plan_bench(small_config(tmp_path, agent=["nope"]))
-    with pytest.raises(AgentUnavailable, match="needs module no_such_pkg.agents"):
+    with pytest.raises(PluginError, match="needs module no_such_pkg.agents"):
         plan_bench(small_config(tmp_path, agent=["no_such_pkg.agents:Agent"]))
 
 
 def test_default_grid_skips_agents_that_do_not_import(tmp_path, monkeypatch):
-    monkeypatch.setitem(bench_agents.AGENTS, "cem-sim", bench_agents.AgentSpec("no_such_pkg.cem:CEMAgent"))
+    real = plugins.available
+
+    def available(kind):
+        eps = real(kind)
+        if kind == "agents":
+            eps["cem-sim"] = EntryPoint("cem-sim", "no_such_pkg.cem:CEMAgent", "stagegym.agents")
+        return eps
+
+    monkeypatch.setattr(plugins, "available", available)
     monkeypatch.chdir(tmp_path)
-    plan = plan_bench(make_config(agent=list(bench_runner.DEFAULT_AGENTS)))
+    plan = plan_bench(make_config(agent=list(DEFAULT_AGENTS)))
     assert "cem-sim" in plan.skipped_agents and "no_such_pkg.cem" in plan.skipped_agents["cem-sim"]
     assert {s.agent for s in plan.runs} >= {"expert", "random"} and "cem-sim" not in {s.agent for s in plan.runs}
     assert plan.config.out_path == Path("runs/quick/results.jsonl")
-    # asked for by name, the same agent is an error
-    with pytest.raises(AgentUnavailable, match="Drop it from --agent"):
+    # asked for by name, the same agent is an error that says how to fix it
+    with pytest.raises(PluginError, match="Or drop 'cem-sim' from --agent"):
         plan_bench(make_config(agent=["cem-sim", "random"]))
 
 
@@ -225,21 +233,3 @@ def test_cli_bench_runs_a_grid_and_writes_the_report(tmp_path):
     if importlib.util.find_spec("tomli_w"):
         res = CliRunner().invoke(app, ["bench", "--print-config", "--episodes", "9"])
         assert res.exit_code == 0 and "episodes = 9" in res.output
-
-
-def test_expert_agent_makes_a_fresh_expert_every_episode():
-    import gymnasium as gym
-
-    import stagegym  # noqa: F401
-
-    env = gym.make("stagegym/PushBall-v0")
-    agent = make_agent("expert")
-    act = agent.policy(env)
-    for seed in (3, 4):  # a stale expert would aim at the previous episode's ball
-        obs, info = env.reset(seed=seed)
-        while True:
-            obs, _, terminated, truncated, info = env.step(act(obs))
-            if terminated or truncated:
-                break
-        assert info["is_success"], seed
-    env.close()

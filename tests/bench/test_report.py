@@ -16,7 +16,8 @@ from typer.testing import CliRunner
 
 from stagegym.bench.config import RunSpec
 from stagegym.bench.metrics import interval_estimate, iqm, rankdata, rliable_available, spearman, stratified_bootstrap
-from stagegym.bench.report import load_results, write_report
+from stagegym.bench.methods import build_cells, load_results
+from stagegym.bench.report import write_report
 from stagegym.bench.store import append_record
 from stagegym.bench_cli import app
 
@@ -80,8 +81,9 @@ def test_spearman():
 
 
 # ---------------------------------------------------------------------- the report
-def record(env: str, agent: str, reward: str, seed: int, stage_success: list[float], *, curve=None, status="ok", episodes=10) -> dict:
-    spec = RunSpec(env, reward, agent, seed, 1000, 2, 60.0, episodes)
+def record(env: str, agent: str, reward: str, seed: int, stage_success: list[float], *, curve=None, status="ok", episodes=10,
+           reward_kwargs=None) -> dict:
+    spec = RunSpec(env, reward, agent, seed, 1000, 2, 60.0, episodes, reward_kwargs=reward_kwargs or {})
     rec = {
         "schema": "stagegym.bench/1",
         "key": spec.key,
@@ -211,6 +213,23 @@ def test_variants_of_a_method_are_not_pooled(tmp_path):
     append_record(path, b)
     rep = write_report(path, reps=200)
     assert [r[0] for r in rep.rows] == ["ppo + dense (episodes=10)", "ppo + dense (episodes=20)"]
+
+
+def test_two_reward_models_in_one_file_are_two_methods(tmp_path):
+    """Two stage-terminal models (reward_kwargs.model_path) with the same agent are different methods:
+    pooled, their stage rates would average into a method that does not exist."""
+    path = tmp_path / "r.jsonl"
+    for seed in (0, 1):
+        append_record(path, record(PUSH, "expert", "stage-terminal", seed, [1.0, 1.0, 1.0], reward_kwargs={"model_path": "a.npz"}))
+        append_record(path, record(PUSH, "expert", "stage-terminal", seed, [1.0, 0.5, 0.0], reward_kwargs={"model_path": "b.npz"}))
+    ok, _ = load_results(path)
+    methods, _, cells = build_cells(ok)
+    assert methods == ["expert + stage-terminal (reward.model_path=a.npz)", "expert + stage-terminal (reward.model_path=b.npz)"]
+    assert cells[(methods[0], PUSH)].stage_rates().tolist() == [1.0, 1.0, 1.0]
+    assert cells[(methods[1], PUSH)].stage_rates().tolist() == [1.0, 0.5, 0.0]
+    assert [c.seeds for c in cells.values()] == [[0, 1], [0, 1]], "each method keeps its own two seeds"
+    rep = write_report(path, reps=200)
+    assert [r[0] for r in rep.rows] == methods and [r[-2] for r in rep.rows] == ["100.0%", "50.0%"]
 
 
 @needs_matplotlib
