@@ -12,10 +12,10 @@ The model (eqs. 1-4, after Lee et al.): an unobserved state ``s_t`` with
 trained by maximising the ELBO (eq. 4): reconstruction, minus ``KL(q(s_1|o_1) || p(s_1))``, minus
 ``sum_t KL(q(s_{t+1}|o_{t+1}) || p(s_{t+1}|s_t, a_t))`` with ``s_t`` sampled from ``q``.
 
-Data (:func:`collect_episodes`): episodes of the task's scripted expert with action noise (the
-demonstrations) plus random-action episodes (interaction), rendered from the env's observation
-camera. The last frame of each demonstration stage (the frame on which the stage was completed)
-is that stage's *instruction image*.
+Data: an in-memory :class:`stagegym.data.Dataset` (:func:`stagegym.data.record_rollouts`) of the
+task's scripted expert with action noise (the demonstrations) plus random-action episodes
+(interaction), on a pixel twin of the env (:func:`pixel_env`). The frame on which each demonstration
+stage was completed is that stage's *instruction image* (:func:`stagegym.data.instruction_images`).
 
 Planning (:class:`LatentCEMPlanner`): encode the current frame, roll the dynamics means forward
 for every candidate action sequence in one batched torch call, and score with the negative latent
@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
@@ -46,6 +46,7 @@ from torch import nn
 from torch.distributions import Normal, kl_divergence
 
 from stagegym.contracts import Agent, Budget, EnvFactory, Policy
+from stagegym.data import Dataset, Episode, instruction_images, record_rollouts
 from stagegym.baselines.planning import (
     CEMConfig,
     Judge,
@@ -322,89 +323,28 @@ class LatentModel(nn.Module):
 
 
 # ====================================================================== data
-@dataclass
-class Episode:
-    """One collected episode: ``frames`` uint8 ``(T+1, H, W, 3)`` (the first after reset),
-    ``actions`` float32 ``(T, A)``, ``stage_ends`` ``{stage: index into frames}`` of the frame on
-    which each stage was completed, and whether it came from the expert."""
-
-    frames: np.ndarray
-    actions: np.ndarray
-    stage_ends: dict[int, int]
-    expert: bool
-
-
 def pixel_env(env: gym.Env, size: int = 64, camera: str | None = None) -> StageEnv:
-    """A copy of ``env.unwrapped`` that observes ``size`` x ``size`` RGB frames (for data collection)."""
+    """A twin of ``env.unwrapped`` that observes ``size`` x ``size`` RGB frames (for data collection)."""
     base = env.unwrapped
-    kwargs = getattr(base, "_ezpickle_kwargs", None)
-    if not isinstance(base, StageEnv) or kwargs is None:
+    if not isinstance(base, StageEnv):
         raise ValueError(f"the latent agent needs a stagegym env; got {type(base).__name__}.")
-    kwargs = {**kwargs, "obs_mode": "pixels", "depth": False, "width": size, "height": size, "render_mode": None}
+    kwargs = {**base.init_kwargs, "obs_mode": "pixels", "depth": False, "width": size, "height": size, "render_mode": None}
     if camera is not None:
         kwargs["camera"] = camera
     return type(base)(**kwargs)
 
 
-def collect_episodes(
-    env: StageEnv,
-    *,
-    demos: int,
-    random_episodes: int,
-    max_steps: int,
-    noise: float,
-    seed: int,
-    step_budget: int | None = None,
-) -> list[Episode]:
-    """Expert demonstrations (``env.expert(noise=...)``) then random-action episodes, on a pixel env.
-
-    Seeds are ``seed + i``; the total number of steps stops at ``step_budget`` (an episode is then cut).
-    """
-    if env.obs_mode != "pixels" or env.depth:
-        raise ValueError("collect_episodes needs an env made with obs_mode='pixels' and depth=False (see pixel_env).")
-    episodes: list[Episode] = []
-    used = 0
-    for i in range(demos + random_episodes):
-        if step_budget is not None and used >= step_budget:
-            break
-        is_expert = i < demos
-        obs, _ = env.reset(seed=seed + i)
-        expert = env.expert(noise=noise, seed=seed + i) if is_expert else None
-        env.action_space.seed(seed + i)
-        frames, actions, ends = [obs], [], {}
-        for _ in range(max_steps):
-            if step_budget is not None and used >= step_budget:
-                break
-            action = expert.act(obs) if expert is not None else env.action_space.sample()
-            obs, _, terminated, truncated, info = env.step(action)
-            used += 1
-            frames.append(obs)
-            actions.append(np.asarray(action, dtype=np.float32))
-            if info["stage_completed"] >= 0:
-                ends[int(info["stage_completed"])] = len(frames) - 1
-            if terminated or truncated:
-                break
-        if actions:
-            episodes.append(Episode(np.stack(frames), np.stack(actions), ends, is_expert))
-    return episodes
-
-
-def instruction_images(episodes: Sequence[Episode]) -> tuple[np.ndarray, np.ndarray]:
-    """The last frame of every demonstrated stage: images ``(M, H, W, 3)`` and their stage ``(M,)``."""
-    images, stages = [], []
-    for ep in episodes:
-        if ep.expert:
-            for stage, index in sorted(ep.stage_ends.items()):
-                images.append(ep.frames[index])
-                stages.append(stage)
-    if not images:
-        raise ValueError("no demonstration completed a stage, so there are no instruction images.")
-    return np.stack(images), np.asarray(stages, dtype=np.int64)
+def stage_instructions(dataset: Dataset) -> tuple[np.ndarray, np.ndarray]:
+    """The instruction images of the dataset's successful demonstrations, flat: images ``(M, H, W, 3)``
+    and the stage each one ends ``(M,)``."""
+    ins = instruction_images(dataset)
+    sets, stages = ins.images.shape[:2]
+    return ins.images.reshape(sets * stages, *ins.images.shape[2:]), np.tile(np.arange(stages, dtype=np.int64), sets)
 
 
 def train_model(
     model: LatentModel,
-    episodes: Sequence[Episode],
+    episodes: Iterable[Episode],
     *,
     steps: int,
     batch_size: int = 16,
@@ -414,7 +354,8 @@ def train_model(
     wall_time_s: float | None = None,
     threads: int | None = 1,
 ) -> list[float]:
-    """Maximise the ELBO on random windows of the episodes; returns the negative ELBO per frame of each step.
+    """Maximise the ELBO on random windows of the episodes' frames (``pixels``) and actions; returns the
+    negative ELBO per frame of each step.
 
     ``threads``: torch intra-op threads while training (restored after; None leaves the setting).
     The convolutions are small: on a shared 2-core CPU one thread was 4x faster than two.
@@ -430,13 +371,15 @@ def train_model(
 
 
 def _train(model, episodes, steps, batch_size, seq_len, lr, seed, wall_time_s) -> list[float]:
-    usable = [ep for ep in episodes if len(ep.frames) >= seq_len]
+    usable = [ep for ep in episodes if ep.num_frames >= seq_len]
+    if any(ep.pixels is None for ep in usable):
+        raise ValueError("the latent model trains on camera frames: record the episodes with pixels=True.")
     if not usable:
         raise ValueError(f"no episode has {seq_len} frames to train on.")
     rng = np.random.default_rng(seed)
     torch.manual_seed(seed)
     opt = torch.optim.Adam(model.parameters(), lr=lr)
-    lengths = np.array([len(ep.frames) - seq_len + 1 for ep in usable], dtype=np.float64)
+    lengths = np.array([ep.num_frames - seq_len + 1 for ep in usable], dtype=np.float64)
     p = lengths / lengths.sum()
     losses: list[float] = []
     t0 = time.perf_counter()
@@ -446,8 +389,8 @@ def _train(model, episodes, steps, batch_size, seq_len, lr, seed, wall_time_s) -
         frames, acts = [], []
         for i in idx:
             ep = usable[i]
-            start = int(rng.integers(0, len(ep.frames) - seq_len + 1))
-            frames.append(ep.frames[start : start + seq_len])
+            start = int(rng.integers(0, ep.num_frames - seq_len + 1))
+            frames.append(ep.pixels[start : start + seq_len])
             acts.append(ep.actions[start : start + seq_len - 1])
         x = _to_float_images(np.stack(frames)).view(batch_size, seq_len, 3, *frames[0].shape[1:3])
         a = torch.as_tensor(np.stack(acts))
@@ -535,7 +478,6 @@ class LatentCEMPlanner:
         self._mean = np.zeros((self.config.horizon, len(self.low)))
         self._prev_best: np.ndarray | None = None
         self._queue: list[np.ndarray] = []
-        self._last_elapsed: int | None = None
         if self.stage_loop is not None:
             self.stage_loop.reset()
 
@@ -553,11 +495,11 @@ class LatentCEMPlanner:
             self._renderer = CameraRenderer(base.model, camera, size, size, fast=True)
         return self._renderer.rgb(self.base.data)
 
+    def reset(self) -> None:
+        """Forget the plan and the stage loop's progress (called after every env reset)."""
+        self._reset_plan()
+
     def __call__(self, obs: Any) -> np.ndarray:
-        elapsed = int(getattr(self.base, "_elapsed", -1))
-        if elapsed == 0 and self._last_elapsed is not None:
-            self._reset_plan()
-        self._last_elapsed = elapsed
         if not self._queue:
             self._queue = list(self.plan(obs))
         return self._queue.pop(0).astype(np.float32)
@@ -567,7 +509,7 @@ class LatentCEMPlanner:
         cfg = self.config
         stage = 0
         if self.stage_loop is not None:
-            stage = self.stage_loop.update(self.env, self.base, obs, int(getattr(self.base, "_elapsed", 0)))
+            stage = self.stage_loop.update(self.env, self.base, obs, self.base.elapsed_steps)
         z0, _ = self.model.encode(self.frame(obs))
         state = torch.as_tensor(z0)
         goal = torch.as_tensor(self.goals[min(stage, len(self.goals) - 1)])
@@ -621,34 +563,32 @@ class LatentCEMAgent(Agent):
         t0 = time.perf_counter()
         env = make_env()
         size = cfg.model.image_size
-        pix = pixel_env(env, size, cfg.camera)
-        self._camera = pix.camera
-        episodes = collect_episodes(
-            pix,
-            demos=cfg.demos,
-            random_episodes=cfg.random_episodes,
-            max_steps=cfg.max_episode_steps,
-            noise=cfg.expert_noise,
+        data = record_rollouts(
+            lambda: pixel_env(env, size, cfg.camera),
+            ["expert"] * cfg.demos + ["random"] * cfg.random_episodes,
             seed=seed,
+            noise=cfg.expert_noise,
+            successful_only=False,
+            max_steps=cfg.max_episode_steps,
             step_budget=budget.env_steps,
         )
-        num_stages = pix.task.num_stages
-        pix.close()
         env.close()
-        model_cfg = LatentModelConfig(**{**asdict(cfg.model), "action_dim": int(episodes[0].actions.shape[1])})
+        self._camera = data.meta.camera
+        num_stages = data.num_stages
+        model_cfg = LatentModelConfig(**{**asdict(cfg.model), "action_dim": int(data[0].actions.shape[1])})
         torch.manual_seed(seed)
         self.model = LatentModel(model_cfg)
         remaining = max(budget.wall_time_s - (time.perf_counter() - t0), 0.0)
         self.losses = train_model(
-            self.model, episodes, steps=cfg.train_steps, batch_size=cfg.batch_size, seq_len=cfg.seq_len,
+            self.model, data, steps=cfg.train_steps, batch_size=cfg.batch_size, seq_len=cfg.seq_len,
             lr=cfg.lr, seed=seed, wall_time_s=remaining, threads=cfg.torch_threads,
         )
-        self.instructions = instruction_images(episodes)
-        self._fit_goals(episodes, num_stages)
+        self.instructions = stage_instructions(data)
+        self._fit_goals(data, num_stages)
         self._seed = seed
         self.stats.update(
             {
-                "train_steps": float(sum(len(ep.actions) for ep in episodes)),
+                "train_steps": float(sum(ep.num_steps for ep in data)),
                 "gradient_steps": float(len(self.losses)),
                 "train_seconds": time.perf_counter() - t0,
                 "final_loss": self.losses[-1],
@@ -658,7 +598,7 @@ class LatentCEMAgent(Agent):
             Path(log_dir).mkdir(parents=True, exist_ok=True)
             self.save(Path(log_dir) / "latent_model.pt")
 
-    def _fit_goals(self, episodes: Sequence[Episode] | None, num_stages: int) -> None:
+    def _fit_goals(self, data: Dataset | None, num_stages: int) -> None:
         """Goal latent per stage (mean encoding of its instruction images) and the classifier's scale."""
         images, stages = self.instructions
         z, _ = self.model.encode(images)
@@ -668,8 +608,8 @@ class LatentCEMAgent(Agent):
                 raise ValueError(f"no demonstration completed stage {s}: it has no instruction image.")
             goals[s] = z[stages == s].mean(axis=0)
         scales = np.ones(num_stages)
-        if episodes is not None:
-            frames = np.concatenate([ep.frames for ep in episodes if ep.expert])
+        if data is not None:
+            frames = np.concatenate([ep.pixels for ep in data if ep.is_expert])
             zf, _ = self.model.encode(frames)
             for s in range(num_stages):
                 scales[s] = max(float(np.median(np.linalg.norm(zf - goals[s], axis=1))), 1e-6)

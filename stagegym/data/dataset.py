@@ -303,7 +303,10 @@ class Dataset:
         if not self.episodes:
             raise DatasetError("the dataset has no episodes; record some with `record_rollouts` or `stagegym demos collect`.")
         if any(ep.state is None for ep in self.episodes):
-            raise DatasetError("transitions need state observations; load the file with load_state=True.")
+            raise DatasetError(
+                "transitions need state observations: record from an env with obs_mode 'state' or 'pixels+state', "
+                "or load the file with load_state=True."
+            )
         return Transitions(
             obs=np.concatenate([ep.state[:-1] for ep in self.episodes]).astype(np.float32),
             actions=np.concatenate([ep.actions for ep in self.episodes]).astype(np.float32),

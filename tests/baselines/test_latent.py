@@ -1,4 +1,4 @@
-"""The BODA latent variable model and the latent-space CEM agent (baselines/latent.py)."""
+"""The BODA latent variable model and the latent-space CEM agent (baselines/planning/latent.py)."""
 
 from __future__ import annotations
 
@@ -8,15 +8,15 @@ import pytest
 import torch
 
 from stagegym.contracts import Budget
+from stagegym.data import record_rollouts
 from stagegym.baselines.planning import CEMConfig, StageLoopConfig
 from stagegym.baselines.planning.latent import (
     LatentAgentConfig,
     LatentCEMAgent,
     LatentModel,
     LatentModelConfig,
-    collect_episodes,
-    instruction_images,
     pixel_env,
+    stage_instructions,
     train_model,
 )
 
@@ -26,10 +26,11 @@ TINY = LatentModelConfig(action_dim=5, latent_dim=8, channels=(8, 16, 16, 32), h
 
 @pytest.fixture(scope="module")
 def episodes():
-    env = pixel_env(gym.make(ENV_ID))
-    eps = collect_episodes(env, demos=1, random_episodes=1, max_steps=60, noise=0.1, seed=0)
+    """One expert demonstration and one random episode of a 64x64 pixel twin, as the agent records them."""
+    env = gym.make(ENV_ID)
+    data = record_rollouts(lambda: pixel_env(env), ["expert", "random"], seed=0, noise=0.1, successful_only=False, max_steps=60)
     env.close()
-    return eps
+    return data
 
 
 @pytest.fixture(scope="module")
@@ -42,13 +43,14 @@ def trained(episodes):
 
 def test_collected_episodes_and_instruction_images(episodes):
     demo, rand = episodes
-    assert demo.expert and not rand.expert
-    assert demo.frames.shape == (len(demo.actions) + 1, 64, 64, 3) and demo.frames.dtype == np.uint8
+    assert demo.is_expert and rand.kind == "random"
+    assert demo.pixels.shape == (len(demo.actions) + 1, 64, 64, 3) and demo.pixels.dtype == np.uint8
+    assert demo.depth is None and demo.state is None  # a pixel twin observes frames only
     assert rand.actions.shape == (60, 5)
-    assert sorted(demo.stage_ends) == [0, 1, 2]  # the expert completes every stage
-    images, stages = instruction_images(episodes)
+    assert (demo.stage_ends > 0).all()  # the expert completes every stage
+    images, stages = stage_instructions(episodes)
     assert stages.tolist() == [0, 1, 2]
-    assert np.array_equal(images[2], demo.frames[-1])  # the last stage ends the episode
+    assert np.array_equal(images[2], demo.pixels[-1])  # the last stage ends the episode
 
 
 def test_elbo_increases_during_training(trained):
@@ -62,7 +64,7 @@ def test_elbo_increases_during_training(trained):
 def test_elbo_terms(episodes):
     model = LatentModel(TINY)
     ep = episodes[0]
-    x = torch.as_tensor(ep.frames[:5]).permute(0, 3, 1, 2).float().div(255)[None]
+    x = torch.as_tensor(ep.pixels[:5]).permute(0, 3, 1, 2).float().div(255)[None]
     with torch.no_grad():
         elbo, terms = model.elbo(x, torch.as_tensor(ep.actions[:4])[None])
     assert elbo.shape == () and torch.isfinite(elbo)
@@ -72,7 +74,7 @@ def test_elbo_terms(episodes):
 
 def test_shapes(trained, episodes):
     model, _ = trained
-    frames = episodes[0].frames[:7]
+    frames = episodes[0].pixels[:7]
     mu, std = model.encode(frames)
     assert mu.shape == std.shape == (7, 8) and (std > 0).all()
     one, _ = model.encode(frames[0])
@@ -95,7 +97,7 @@ def test_save_load_round_trip_gives_identical_outputs(trained, episodes, tmp_pat
     model.save(path, extras={"thing": extra})
     loaded, extras = LatentModel.load(path)
     assert loaded.config == model.config and torch.equal(extras["thing"], extra)
-    frames = episodes[1].frames[:9]
+    frames = episodes[1].pixels[:9]
     for a, b in zip(model.encode(frames), loaded.encode(frames)):
         assert np.array_equal(a, b)
     s = torch.as_tensor(model.encode(frames)[0])
@@ -172,6 +174,7 @@ def _agent_config() -> LatentAgentConfig:
 
 def _actions(policy, env, seed: int, n: int) -> np.ndarray:
     obs, _ = env.reset(seed=seed)
+    policy.reset()
     out = []
     for _ in range(n):
         a = policy(obs)

@@ -7,6 +7,10 @@ loss ``max(0, |f(x_a) - f(x_p)|^2 - |f(x_a) - f(x_n)|^2 + alpha)`` on L2-normali
 so frames close in time embed close and frames far apart embed far. No labels are used, which is
 why the paper found TCR to overfit the training season: it learns what changes over time, whatever
 it is.
+
+This module holds stagegym's one TCN: the encoder (:func:`conv_encoder`, also the Siamese stage net's
+backbone), the triplet sampler (:func:`sample_triplets`) and the training loop (:meth:`TCNFeature.fit`);
+the TCN reward (:mod:`stagegym.wrappers.tcn`) embeds single frames with a ``stack=1`` TCNFeature.
 """
 
 from __future__ import annotations
@@ -19,7 +23,7 @@ import numpy as np
 from stagegym.wrappers.features import Feature, Obs, stack_indices
 
 
-def _encoder(in_channels: int, dim: int):
+def conv_encoder(in_channels: int, dim: int):
     """A small conv net (three stride-2 3x3 convs, ~4 M multiply-adds per 5-frame 64x64 stack): it trains
     in seconds on one CPU core, which the paper's sizes allow."""
     from torch import nn
@@ -33,13 +37,27 @@ def _encoder(in_channels: int, dim: int):
     )  # fmt: skip
 
 
-def sample_triplets(episodes: np.ndarray, n: int, window: int, rng: np.random.Generator) -> np.ndarray:
-    """``(n, 3)`` frame indices (anchor, positive, negative), all three from the same episode.
+def _encoder(in_channels: int, dim: int):
+    """:func:`conv_encoder`, under the name the stage-terminal wrapper still imports."""
+    return conv_encoder(in_channels, dim)
+
+
+def sample_triplets(
+    episodes: np.ndarray, n: int, window: int, rng: np.random.Generator, *, cross_episode: float = 0.0
+) -> np.ndarray:
+    """``(n, 3)`` frame indices (anchor, positive, negative); anchor and negative from the same episode.
 
     The positive is within ``window`` steps of the anchor (not the anchor itself), the negative more
     than ``window`` steps away. Episodes shorter than ``2 * window + 2`` frames cannot give both and
     are skipped.
+
+    ``cross_episode`` is the share of positives taken instead from *another* episode, at the frame
+    nearest the anchor's progress ``t / (length - 1)``: with objects placed at random in every episode,
+    demonstrations play the role of the views of multi-view TCN, so the embedding keeps what the
+    task's progress looks like and drops the layout. With one usable episode it has no effect.
     """
+    if not 0.0 <= cross_episode <= 1.0:
+        raise ValueError(f"cross_episode must be a share in [0, 1], got {cross_episode}")
     episodes = np.asarray(episodes)
     new = np.r_[True, episodes[1:] != episodes[:-1]]
     starts = np.flatnonzero(new)
@@ -56,13 +74,19 @@ def sample_triplets(episodes: np.ndarray, n: int, window: int, rng: np.random.Ge
     for j in range(n):
         lo, hi = starts[e[j]], ends[e[j]]
         a = int(rng.integers(lo, hi))
-        pos = [p for p in range(max(lo, a - window), min(hi, a + window + 1)) if p != a]
         far = np.r_[np.arange(lo, max(lo, a - window)), np.arange(min(hi, a + window + 1), hi)]
         if len(far) == 0:  # anchor in the middle of a short episode: take the farthest frame
             far = np.array([lo if a - lo > hi - 1 - a else hi - 1])
-        out[j] = (a, pos[int(rng.integers(len(pos)))], int(far[int(rng.integers(len(far)))]))
+        if len(starts) > 1 and cross_episode > 0 and rng.random() < cross_episode:
+            other = int(rng.choice(np.delete(np.arange(len(starts)), e[j])))
+            olo, ohi = starts[other], ends[other]
+            progress = (a - lo) / (hi - 1 - lo)
+            p = int(olo + round(progress * (ohi - 1 - olo)))
+        else:
+            pos = [p for p in range(max(lo, a - window), min(hi, a + window + 1)) if p != a]
+            p = pos[int(rng.integers(len(pos)))]
+        out[j] = (a, p, int(far[int(rng.integers(len(far)))]))
     return out
-
 
 
 def frames_to_tensor(frames: np.ndarray, size: int):
@@ -75,6 +99,7 @@ def frames_to_tensor(frames: np.ndarray, size: int):
         x = F.interpolate(x, size=(size, size), mode="bilinear", align_corners=False, antialias=x.shape[-1] > size)
     return x
 
+
 class TCNFeature(Feature):
     """Time-contrastive embedding of stacks of the last ``stack`` frames.
 
@@ -83,6 +108,8 @@ class TCNFeature(Feature):
         size: frames are resized to ``size x size`` (the paper: 64).
         dim: embedding size.
         window: positive window L (steps either side of the anchor).
+        cross_episode: share of positives taken from another episode at the same progress
+            (:func:`sample_triplets`; 0, the paper's single-view TCN).
         margin: triplet margin alpha (embeddings are unit vectors, so distances are in [0, 2]).
         steps: optimiser steps; batch: triplets per step; lr: Adam learning rate; seed: init and sampling.
         max_seconds: stop training after this long (a guard for slow machines; None: no limit).
@@ -97,6 +124,7 @@ class TCNFeature(Feature):
         size: int = 64,
         dim: int = 32,
         window: int = 3,
+        cross_episode: float = 0.0,
         margin: float = 0.2,
         steps: int = 300,
         batch: int = 32,
@@ -104,12 +132,17 @@ class TCNFeature(Feature):
         seed: int = 0,
         max_seconds: float | None = None,
     ) -> None:
-        if stack < 1 or size < 16 or dim < 2 or window < 1 or margin < 0:
-            raise ValueError(f"bad TCN settings: stack={stack}, size={size}, dim={dim}, window={window}, margin={margin}")
+        if stack < 1 or size < 16 or dim < 2 or window < 1 or margin < 0 or not 0.0 <= cross_episode <= 1.0:
+            raise ValueError(
+                f"bad TCN settings: stack={stack}, size={size}, dim={dim}, window={window}, margin={margin}, "
+                f"cross_episode={cross_episode} (need stack >= 1, size >= 16, dim >= 2, window >= 1, margin >= 0, "
+                "cross_episode in [0, 1])"
+            )
         self.stack = int(stack)
         self.size = int(size)
         self.out_dim = int(dim)
         self.window = int(window)
+        self.cross_episode = float(cross_episode)
         self.margin = float(margin)
         self.steps = int(steps)
         self.batch = int(batch)
@@ -122,7 +155,8 @@ class TCNFeature(Feature):
 
     def config(self) -> dict[str, Any]:
         return {
-            "stack": self.stack, "size": self.size, "dim": self.out_dim, "window": self.window, "margin": self.margin,
+            "stack": self.stack, "size": self.size, "dim": self.out_dim, "window": self.window,
+            "cross_episode": self.cross_episode, "margin": self.margin,
             "steps": self.steps, "batch": self.batch, "lr": self.lr, "seed": self.seed, "max_seconds": self.max_seconds,
         }  # fmt: skip
 
@@ -135,7 +169,7 @@ class TCNFeature(Feature):
 
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(self.seed)
-            self._net = _encoder(3 * self.stack, self.out_dim)
+            self._net = conv_encoder(3 * self.stack, self.out_dim)
         return self._net
 
     def _prep(self, frames: np.ndarray):
@@ -163,7 +197,7 @@ class TCNFeature(Feature):
         t0 = time.perf_counter()
         self.losses = []
         for _ in range(self.steps):
-            trip = torch.as_tensor(sample_triplets(episodes, self.batch, self.window, rng))
+            trip = torch.as_tensor(sample_triplets(episodes, self.batch, self.window, rng, cross_episode=self.cross_episode))
             x = frames[index[trip.reshape(-1)]]  # (3B, d, 3, S, S)
             emb = self._embed(x).reshape(self.batch, 3, -1)
             a, p, n = emb[:, 0], emb[:, 1], emb[:, 2]
