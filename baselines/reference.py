@@ -61,7 +61,7 @@ class ExpertPolicy:
     ``env.reset``: :meth:`reset` does that (the evaluator calls it after every reset). A caller that does
     not call ``reset`` still gets a fresh expert, because the env's public ``episode`` counter changing
     is noticed on the next action. Each expert gets its own seed from the policy's generator, so a noisy
-    expert repeats exactly for a given agent seed.
+    expert repeats exactly for a given agent seed and draws nothing from the env's generator.
     """
 
     def __init__(self, env: gym.Env, noise: float, mistake: str | None, rng: np.random.Generator) -> None:

@@ -68,7 +68,7 @@ class BenchConfig:
     )
     agent: list[str] = field(
         default_factory=lambda: list(DEFAULT_AGENTS),
-        metadata=_help("Agents by registry name (see `stagegym bench --list-agents`) or 'module:Class'. Repeat or comma list."),
+        metadata=_help("Agents by entry-point name (see `stagegym bench --list-agents`) or 'module:Class'. Repeat or comma list."),
     )
     seeds: list[int] = field(
         default_factory=lambda: [0, 1],
@@ -91,7 +91,7 @@ class BenchConfig:
     env_kwargs: dict[str, Any] = field(default_factory=dict, metadata=_help("gym.make kwargs for every env (TOML only).", cli=False))
     agent_kwargs: dict[str, dict[str, Any]] = field(
         default_factory=lambda: {"ppo": {"eval_freq": 1000, "eval_episodes": 2}},
-        metadata=_help("Constructor kwargs by agent name (TOML only); merged over the registry's.", cli=False),
+        metadata=_help("Constructor kwargs by agent name (TOML only); tables for dataclass-typed parameters become those dataclasses.", cli=False),
     )
     reward_kwargs: dict[str, dict[str, Any]] = field(
         default_factory=dict,
@@ -227,7 +227,7 @@ def parse_seeds(value: Any) -> list[int]:
 
 
 def validate(cfg: BenchConfig) -> None:
-    """Checks that need no imports of agents or envs (those come in :func:`resolve_grid`)."""
+    """Checks that need no imports of agents or envs (those come in :func:`stagegym.bench.run.plan_bench`)."""
     for key in ("env", "reward", "agent", "seeds"):
         if not getattr(cfg, key):
             raise ValueError(f"the grid needs at least one {key} (--{key}).")
@@ -335,7 +335,7 @@ def expand(cfg: BenchConfig, *, agents: list[str] | None = None) -> list[RunSpec
         for reward in cfg.reward:
             for agent in agents if agents is not None else cfg.agent:
                 over = cfg.agent_overrides.get(agent, {})
-                kwargs = dict(cfg.agent_kwargs.get(agent, {}))  # the registry's own kwargs come with the name
+                kwargs = dict(cfg.agent_kwargs.get(agent, {}))
                 for seed in cfg.seeds:
                     specs.append(
                         RunSpec(
