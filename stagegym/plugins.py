@@ -40,9 +40,8 @@ def _group(kind: str) -> str:
 
 
 def available(kind: Kind) -> dict[str, EntryPoint]:
-    """Every registered plugin of ``kind``, by name, not yet loaded (sorted by name)."""
-    eps = {ep.name: ep for ep in entry_points(group=_group(kind))}
-    return dict(sorted(eps.items()))
+    """Every registered plugin of ``kind``, by name, not yet loaded (in declaration order)."""
+    return {ep.name: ep for ep in entry_points(group=_group(kind))}
 
 
 def load(kind: Kind, name: str) -> Any:

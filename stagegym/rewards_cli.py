@@ -2,7 +2,8 @@
 
 A typer sub-app; ``stagegym/cli.py`` mounts it with ``app.add_typer(rewards_app, name="rewards")``.
 
-* ``fit stage-terminal --data D.h5 --feature hog --classifier rf --out M.zip``
+* ``fit NAME --data D.h5 --out M.zip [NAME's own flags]``: any reward plugin with a config, e.g.
+  ``fit stage-terminal --feature hog --classifier svm --svm-c 3``; ``fit NAME --help`` lists them
 * ``eval M.zip --data D.h5``: the paper's protocol (2-fold cross-validation repeated 5 times, split by
   episode) with the model's settings, confusion matrices, the saved model's own accuracy on D, and a
   PNG of predicted stage and cumulative reward against time.
@@ -16,6 +17,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+import click
 import numpy as np
 import typer
 from rich.console import Console
@@ -23,7 +25,6 @@ from rich.table import Table
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help="Fit and evaluate rewards learned from demonstrations.")
 console = Console()
-KINDS = ("stage-terminal",)
 
 
 def _torch_threads(threads: int | None) -> None:
@@ -50,51 +51,60 @@ def _feature_kwargs(feature: str, tcn_steps: int | None, cnn_size: int | None) -
     return {}
 
 
-@app.command("fit")
+@app.command("fit", context_settings={"allow_extra_args": True, "ignore_unknown_options": True, "help_option_names": []})
 def fit_cmd(
-    kind: str = typer.Argument(..., help="Reward model: stage-terminal."),
-    data: Path = typer.Option(..., "--data", "-d", help="Demonstrations (`stagegym demos collect`)."),
-    out: Path = typer.Option(..., "--out", "-o", help="Model file to write (a zip)."),
-    feature: str = typer.Option("hog", help="hog | cnn | depth | tcn"),
-    classifier: str = typer.Option("rf", help="Stage classifier: knn | svm | rf"),
-    terminal: str | None = typer.Option(None, help="Terminal classifier: knn | svm | rf | siamese (default: as --classifier)."),
-    select_k: int | None = typer.Option(None, help="Per-class top-k z-score feature selection (0: off; default: 200 for cnn, off otherwise)."),
-    w_stage: float = typer.Option(1.0, help="Weight of the stage reward."),
-    w_terminal: float = typer.Option(1.0, help="Weight of the terminal reward."),
-    reward: str = typer.Option("cumulative", help="cumulative | perceptual"),
-    smoothing: int = typer.Option(1, help="Moving-average window of stage probabilities (frames)."),
-    monotone: bool = typer.Option(False, "--monotone", help="Stage never goes back; moves on after --hysteresis frames agree."),
-    hysteresis: int = typer.Option(3, help="Frames that must predict a later stage before a monotone stage moves."),
-    train_kinds: str | None = typer.Option(None, help="Comma-separated episode kinds to train on (default: all)."),
-    tcn_steps: int | None = typer.Option(None, help="TCN training steps."),
-    cnn_size: int | None = typer.Option(None, help="CNN input size (default 112)."),
-    siamese_steps: int = typer.Option(300, help="Siamese terminal training steps."),
-    seed: int = typer.Option(0),
+    ctx: typer.Context,
+    name: str = typer.Argument(..., metavar="NAME", help="Reward plugin to fit (e.g. stage-terminal, tcn); its options follow as flags."),
+    data: Path | None = typer.Option(None, "--data", "-d", help="Demonstrations (`stagegym demos collect`)."),
+    out: Path | None = typer.Option(None, "--out", "-o", help="Model file to write."),
     threads: int | None = typer.Option(None, help="torch CPU threads."),
 ) -> None:
-    """Fit a reward model on a dataset and save it."""
-    from stagegym.wrappers.stage_terminal import StageTerminalConfig, StageTerminalModel
+    """Fit reward plugin NAME on a dataset and save it; `stagegym rewards fit NAME --help` lists NAME's options.
 
-    if kind not in KINDS:
-        raise typer.BadParameter(f"unknown reward model {kind!r}; choose one of {KINDS}.")
+    Every field of the plugin's config dataclass is a flag (e.g. `--feature hog --classifier svm --svm-c 3`).
+    """
+    from stagegym.config_flags import parse_dataclass_args
+    from stagegym.wrappers.base import load_reward_plugin
+
+    try:
+        plugin = load_reward_plugin(name)
+    except KeyError as exc:
+        raise typer.BadParameter(str(exc.args[0])) from exc
+    if plugin.model is None or plugin.config is None:
+        fittable = []
+        for other in _plugins():
+            try:
+                if load_reward_plugin(other).config is not None:
+                    fittable.append(other)
+            except (KeyError, ImportError):
+                continue
+        raise typer.BadParameter(f"the {name!r} reward is not fitted from data; rewards with a model to fit: {', '.join(fittable)}.")
+    try:
+        options = parse_dataclass_args(plugin.config, ctx.args, f"stagegym rewards fit {name}")
+    except click.ClickException as exc:
+        console.print(f"[red]error:[/] {exc.format_message()}")
+        raise typer.Exit(2) from exc
+    if options is None:  # --help
+        return
+    if data is None or out is None:
+        raise typer.BadParameter("give the demonstrations with --data DATA.h5 and the model file to write with --out MODEL.zip.")
     _torch_threads(threads)
     ds = _load_data(data)
     try:
-        cfg = StageTerminalConfig(
-            feature=feature, feature_kwargs=_feature_kwargs(feature, tcn_steps, cnn_size), classifier=classifier,
-            terminal=terminal, select_k=select_k, w_stage=w_stage, w_terminal=w_terminal, reward=reward,
-            smoothing=smoothing, monotone=monotone, hysteresis=hysteresis, siamese_steps=siamese_steps, seed=seed,
-            train_kinds=train_kinds.split(",") if train_kinds else None,
-        )  # fmt: skip
+        cfg = plugin.config(**options)
     except (ValueError, KeyError, TypeError) as exc:
         raise typer.BadParameter(str(exc)) from exc
     t0 = time.perf_counter()
-    model = StageTerminalModel(cfg).fit(ds)
+    model = plugin.model(cfg).fit(ds)
     model.save(out)
-    console.print(
-        f"fitted stage-terminal ({feature} + {classifier}, terminal {cfg.terminal}) on {ds.summary()} in "
-        f"{time.perf_counter() - t0:.1f} s; wrote {out}"
-    )
+    console.print(f"fitted {name} ({', '.join(f'{k}={v}' for k, v in options.items()) or 'defaults'}) on {ds.summary()} in "
+                  f"{time.perf_counter() - t0:.1f} s; wrote {out}")  # fmt: skip
+
+
+def _plugins() -> list[str]:
+    from stagegym.wrappers.base import available_rewards
+
+    return list(available_rewards())
 
 
 def _pct(x: float) -> str:
@@ -133,7 +143,7 @@ def eval_cmd(
     ds = _load_data(data, expect_env_id=model.meta["env_id"], expect_size=(model.meta["width"], model.meta["height"]))
     names = list(ds.meta.stage_names)
     # the saved model itself on this data (the training accuracy when DATA is what it was fitted on)
-    fr = ds.frames(keys=model._obs_keys())
+    fr = ds.frames(keys=model.obs_keys)
     pred = model.predict_frames(fr.obs, fr.episode)
     direct_stage = float((pred["p_stage"].argmax(1) == fr.stage_class(ds.num_stages)).mean())
     direct_term = float(((pred["p_terminal"] >= 0.5) == fr.terminal).mean())
@@ -183,15 +193,16 @@ def table_cmd(
     threads: int | None = typer.Option(None, help="torch CPU threads."),
 ) -> None:
     """Feature x classifier table of stage and terminal accuracy (the paper's Table 2 layout)."""
-    from stagegym.wrappers.features import FEATURES
+    from stagegym.wrappers.features import available_features
     from stagegym.wrappers.stage_terminal import CLASSIFIERS, paper_table
 
     _torch_threads(threads)
     feats = [f.strip() for f in features.split(",") if f.strip()]
     clfs = [c.strip() for c in classifiers.split(",") if c.strip()]
-    bad = [f for f in feats if f not in FEATURES] + [c for c in clfs if c not in CLASSIFIERS]
+    known = available_features()
+    bad = [f for f in feats if f not in known] + [c for c in clfs if c not in CLASSIFIERS]
     if bad:
-        raise typer.BadParameter(f"unknown {bad}; features: {sorted(FEATURES)}, classifiers: {list(CLASSIFIERS)}.")
+        raise typer.BadParameter(f"unknown {bad}; features: {known}, classifiers: {list(CLASSIFIERS)}.")
     ds = _load_data(data)
     kwargs = {f: _feature_kwargs(f, tcn_steps, cnn_size) for f in feats}
     t0 = time.perf_counter()

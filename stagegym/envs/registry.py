@@ -1,22 +1,19 @@
-"""Registration of every stagegym environment with Gymnasium."""
+"""Registration of every stagegym environment with Gymnasium.
+
+The env classes are the entry points of the ``stagegym.envs`` group (stagegym's own pyproject declares
+the built-ins; another package can add its tasks the same way), each named by its task; ids are
+``stagegym/<name>-v0``. Each class's ``task`` (a TaskSpec) is the one source of its stages and time limit.
+"""
 
 from __future__ import annotations
 
-from importlib import import_module
-
 import gymnasium as gym
 
-#: env class entry points, by task name; ids are ``stagegym/<name>-v0``. Each class's ``task``
-#: (a TaskSpec) is the one source of its stages and time limit.
-ENTRY_POINTS: dict[str, str] = {
-    "Tetris": "stagegym.envs.abb.tetris:TetrisEnv",
-    "KitAssembly": "stagegym.envs.abb.kit_assembly:KitAssemblyEnv",
-    "PushBall": "stagegym.envs.abb.push_ball:PushBallEnv",
-}
+from stagegym import plugins
 
 
 def env_ids() -> list[str]:
-    return [f"stagegym/{name}-v0" for name in ENTRY_POINTS]
+    return [f"stagegym/{name}-v0" for name in plugins.available("envs")]
 
 
 def resolve_env_id(name: str) -> str:
@@ -31,15 +28,20 @@ def resolve_env_id(name: str) -> str:
     raise ValueError(f"unknown env {name!r}; known: {', '.join(ids)} (short names like 'PushBall' work too; see `stagegym envs`).")
 
 
-def _env_class(entry: str) -> type:
-    module, attr = entry.split(":")
-    return getattr(import_module(module), attr)
+def register_env(env_class: type, name: str | None = None) -> str:
+    """Register a StageEnv class as ``stagegym/<name>-v0`` (default: its task's name); returns the id."""
+    env_id = f"stagegym/{name or env_class.task.name}-v0"
+    if env_id not in gym.registry:
+        gym.register(
+            id=env_id,
+            entry_point=f"{env_class.__module__}:{env_class.__qualname__}",
+            max_episode_steps=env_class.task.max_episode_steps,
+        )
+    return env_id
 
 
 def register_all() -> None:
-    for name, entry in ENTRY_POINTS.items():
+    for name in plugins.available("envs"):
         env_id = f"stagegym/{name}-v0"
-        if env_id in gym.registry:
-            continue
-        limit = _env_class(entry).task.max_episode_steps
-        gym.register(id=env_id, entry_point=entry, max_episode_steps=limit)
+        if env_id not in gym.registry:
+            register_env(plugins.load("envs", name), name)

@@ -156,11 +156,23 @@ def test_stack_indices_and_online_history_agree():
     idx = stack_indices(episodes, 3)
     assert idx.tolist() == [[0, 0, 0], [0, 0, 1], [0, 1, 2], [3, 3, 3], [3, 3, 4], [3, 4, 5], [4, 5, 6]]
     frames = np.arange(7)[:, None] * np.ones((1, 2))
-    hist = FrameHistory(3)
-    online = [hist.push({"x": frames[i : i + 1]})["x"][0] for i in range(3)]
-    hist.reset()
-    online += list(hist.push({"x": frames[3:5]})["x"]) + list(hist.push({"x": frames[5:7]})["x"])  # batches carry over
+    hist = FrameHistory(3, {"x": ((2,), np.float64)})
+    state, online = hist.init_state(1), []
+    for i in range(3):
+        stacks, state = hist.push({"x": frames[i : i + 1]}, state)
+        online.append(stacks["x"][0])
+    state = hist.init_state(1)  # a new episode
+    for i in range(3, 7):
+        prev, kept = state, {k: v.copy() for k, v in state.items()}
+        stacks, state = hist.push({"x": frames[i : i + 1]}, prev)
+        online.append(stacks["x"][0])
+        assert all(np.array_equal(prev[k], kept[k]) for k in kept)  # push is pure
     np.testing.assert_array_equal(np.stack(online), frames[idx])
+    # two episodes of different ages in one batch: each row continues its own episode
+    two = {k: np.concatenate([a, b]) for (k, a), b in zip(hist.init_state(1).items(), state.values())}
+    stacks, _ = hist.push({"x": np.stack([frames[0], frames[6]])}, two)
+    np.testing.assert_array_equal(stacks["x"][0], frames[[0, 0, 0]])
+    np.testing.assert_array_equal(stacks["x"][1], frames[[5, 6, 6]])
 
 
 def test_triplets_respect_the_window():

@@ -43,15 +43,15 @@ class _HeightReward(RewardModel):
     """A toy model for testing the wrapper: reward = -distance of the tool to a fixed point."""
 
     name = "height"
+    obs_keys = ("state",)
 
     def fit(self, dataset):
         return self
 
-    def score(self, observations):
-        obs = np.asarray(observations)
-        tool = obs[:, 15:18]
+    def score(self, observations, state):
+        tool = np.asarray(observations["state"])[:, 15:18]
         d = np.linalg.norm(tool - np.array([0.35, 0.0, 0.1]), axis=1)
-        return RewardOutput(reward=-d, stage=(d < 0.05).astype(int), extras={"dist": d})
+        return RewardOutput(reward=-d, stage=(d < 0.05).astype(int), extras={"dist": d}), state
 
     def save(self, path):
         raise AssertionError("not used")

@@ -16,7 +16,7 @@ from typer.testing import CliRunner
 import stagegym  # noqa: F401
 from stagegym.data import collect, load
 from stagegym.rewards_cli import app as rewards_app
-from stagegym.wrappers import available_rewards, make_reward
+from stagegym.wrappers import LearnedReward, available_rewards, make_reward
 from stagegym.wrappers.stage_terminal import (
     ClassifierHead,
     ModelFileError,
@@ -24,7 +24,6 @@ from stagegym.wrappers.stage_terminal import (
     StageFilter,
     StageTerminalConfig,
     StageTerminalModel,
-    StageTerminalReward,
     cross_validate,
     episode_folds,
     make_stage_terminal,
@@ -236,7 +235,7 @@ def _run(env, ep, steps=None):
 def test_wrapper_matches_offline_scoring_and_keeps_env_reward(model, ds):
     """Online (wrapper, frame by frame) = offline (recorded episode, batched); env reward in info."""
     ep = ds[0]
-    env = StageTerminalReward(gym.make(ENV, **ds.meta.env_kwargs), model)
+    env = LearnedReward(gym.make(ENV, **ds.meta.env_kwargs), model)
     rewards, stages, infos = _run(env, ep)
     offline = model.score_episode(_obs(ep))
     np.testing.assert_allclose(rewards, offline.reward[1:], atol=1e-9)
@@ -248,8 +247,8 @@ def test_wrapper_matches_offline_scoring_and_keeps_env_reward(model, ds):
 
 def test_wrapper_is_blind_to_ground_truth_info(model, ds):
     ep = ds[0]
-    plain = StageTerminalReward(gym.make(ENV, **ds.meta.env_kwargs), model)
-    scrambled = StageTerminalReward(ScrambleInfo(gym.make(ENV, **ds.meta.env_kwargs), seed=1), model)
+    plain = LearnedReward(gym.make(ENV, **ds.meta.env_kwargs), model)
+    scrambled = LearnedReward(ScrambleInfo(gym.make(ENV, **ds.meta.env_kwargs), seed=1), model)
     r1, s1, _ = _run(plain, ep)
     r2, s2, infos = _run(scrambled, ep)
     np.testing.assert_array_equal(r1, r2)
@@ -261,18 +260,18 @@ def test_wrapper_is_blind_to_ground_truth_info(model, ds):
 
 
 def test_wrapper_refuses_envs_it_cannot_read(model, model_path):
-    with pytest.raises(ValueError, match="obs_mode='pixels' or 'pixels\\+state'"):
-        StageTerminalReward(gym.make(ENV), model)
+    with pytest.raises(ValueError, match="reads depth; make the env with depth=True"):
+        LearnedReward(gym.make(ENV), model)
     with pytest.raises(ValueError, match="depth=True"):
-        StageTerminalReward(gym.make(ENV, obs_mode="pixels"), model)
+        LearnedReward(gym.make(ENV, obs_mode="pixels"), model)
     with pytest.raises(ValueError, match="width=64, height=64"):
-        StageTerminalReward(gym.make(ENV, obs_mode="pixels", depth=True, width=48, height=48), model)
+        LearnedReward(gym.make(ENV, obs_mode="pixels", depth=True, width=48, height=48), model)
     with pytest.raises(ValueError, match="fitted on stagegym/PushBall-v0 demonstrations, not stagegym/Tetris-v0"):
-        StageTerminalReward(gym.make("stagegym/Tetris-v0", obs_mode="pixels", depth=True), model)
+        LearnedReward(gym.make("stagegym/Tetris-v0", obs_mode="pixels", depth=True), model)
     with pytest.raises(ValueError, match="needs model_path=PATH"):
         make_stage_terminal(gym.make(ENV, obs_mode="pixels", depth=True))
     env = make_stage_terminal(gym.make(ENV, obs_mode="pixels", depth=True), model_path=model_path, smoothing=3)
-    assert isinstance(env, StageTerminalReward) and env.model.config.smoothing == 3
+    assert isinstance(env, LearnedReward) and env.model.config.smoothing == 3
     with pytest.raises(TypeError, match="unknown stage-terminal options"):
         make_stage_terminal(gym.make(ENV, obs_mode="pixels", depth=True), model_path=model_path, colour="red")
 
@@ -280,7 +279,7 @@ def test_wrapper_refuses_envs_it_cannot_read(model, model_path):
 @pytest.mark.skipif("stage-terminal" not in available_rewards(), reason="entry point not registered yet (reinstall after the pyproject change)")
 def test_entry_point_resolves(model_path):
     env = make_reward("stage-terminal", gym.make(ENV, obs_mode="pixels", depth=True), model_path=model_path)
-    assert isinstance(env, StageTerminalReward)
+    assert isinstance(env, LearnedReward)
 
 
 # ------------------------------------------------------------------ Siamese terminal
@@ -344,8 +343,21 @@ def test_cli_fit_eval_table(data_path, tmp_path, ds):
     res = runner.invoke(root, ["rewards", "fit", "stage-terminal", "--data", str(data_path), "--feature", "hog", "--classifier", "knn", "--out", str(out)])
     assert res.exit_code == 0, res.output
     assert StageTerminalModel.load(out).config.feature == "hog"
+    # every config field is a flag, generated from StageTerminalConfig (the SVM C and forest size too)
+    res = runner.invoke(root, ["rewards", "fit", "stage-terminal", "--help"])
+    assert res.exit_code == 0 and "--svm-c" in res.output and "--rf-trees" in res.output and "--no-monotone" in res.output
+    svm = tmp_path / "svm.zip"
+    res = runner.invoke(root, ["rewards", "fit", "stage-terminal", "--data", str(data_path), "--classifier", "svm", "--svm-c", "3.5",
+                               "--feature-kwargs", '{"orientations": 6}', "--train-kinds", "expert", "--monotone", "--out", str(svm)])  # fmt: skip
+    assert res.exit_code == 0, res.output
+    cfg = StageTerminalModel.load(svm).config
+    assert (cfg.classifier, cfg.svm_c, cfg.feature_kwargs, cfg.train_kinds, cfg.monotone) == ("svm", 3.5, {"orientations": 6}, ["expert"], True)
+    res = runner.invoke(root, ["rewards", "fit", "stage-terminal", "--data", str(data_path), "--feature-kwargs", "orientations=6", "--out", str(svm)])
+    assert res.exit_code != 0 and "JSON object" in res.output
     res = runner.invoke(root, ["rewards", "fit", "boda", "--data", str(data_path), "--out", str(out)])
-    assert res.exit_code == 2 and "unknown reward model 'boda'" in res.output
+    assert res.exit_code == 2 and "unknown reward 'boda'" in res.output
+    res = runner.invoke(root, ["rewards", "fit", "dense", "--data", str(data_path), "--out", str(out)])
+    assert res.exit_code == 2 and "not fitted from data" in res.output and "stage-terminal" in res.output
     res = runner.invoke(root, ["rewards", "fit", "stage-terminal", "--data", str(data_path), "--feature", "sift", "--out", str(out)])
     assert res.exit_code == 2 and "unknown feature 'sift'" in res.output
     plot, js = tmp_path / "m.png", tmp_path / "m.json"
@@ -391,8 +403,11 @@ def test_siamese_terminal_model_round_trips_and_scores_online_like_offline(ds, t
     offline = again.score_episode(_obs(ep))
     np.testing.assert_allclose(offline.extras["terminal_prob"], model.score_episode(_obs(ep)).extras["terminal_prob"], atol=1e-6)
     # one frame at a time (the wrapper's way): the 3-frame history gives the same stacks as offline
-    again.reset()
-    online = np.concatenate([again.score({"pixels": ep.pixels[t : t + 1], "depth": ep.depth[t : t + 1]}).extras["terminal_prob"] for t in range(ep.num_frames)])
+    state, online = again.init_state(1), []
+    for t in range(ep.num_frames):
+        out, state = again.score({"pixels": ep.pixels[t : t + 1], "depth": ep.depth[t : t + 1]}, state)
+        online.append(out.extras["terminal_prob"])
+    online = np.concatenate(online)
     np.testing.assert_allclose(online, offline.extras["terminal_prob"], atol=1e-6)
 
 

@@ -150,47 +150,52 @@ def stack_indices(episodes: np.ndarray, d: int) -> np.ndarray:
 
 
 class FrameHistory:
-    """The last ``d`` observations of one episode, for stack features at run time."""
+    """The last ``d`` frames of each episode of a batch, for stack features at run time, as explicit state.
 
-    def __init__(self, d: int) -> None:
+    ``shapes`` maps observation keys to ``(frame shape, dtype)``. The state (:meth:`init_state`) holds
+    ``hist_<key>`` ``(B, d, *shape)`` and ``hist_count`` ``(B,)``; :meth:`push` is pure. Before an
+    episode's first frame the first frame repeats, as :func:`stack_indices` does for recorded episodes.
+    """
+
+    def __init__(self, d: int, shapes: dict[str, tuple[tuple[int, ...], Any]]) -> None:
         self.d = int(d)
-        self._frames: dict[str, list[np.ndarray]] = {}
+        self.shapes = dict(shapes)
 
-    def reset(self) -> None:
-        self._frames = {}
+    def init_state(self, batch: int) -> dict[str, np.ndarray]:
+        state = {f"hist_{k}": np.zeros((batch, self.d, *shape), dtype=dtype) for k, (shape, dtype) in self.shapes.items()}
+        state["hist_count"] = np.zeros(batch, dtype=np.int64)
+        return state
 
-    def push(self, obs: Obs) -> Obs:
-        """Append a batch of consecutive observations; return their ``(B, d, ...)`` stacks."""
-        out: dict[str, np.ndarray] = {}
-        for key, arr in obs.items():
-            hist = self._frames.setdefault(key, [])
-            stacks = []
-            for frame in arr:
-                if not hist:
-                    hist.extend([frame] * self.d)
-                else:
-                    hist.append(frame)
-                    del hist[: len(hist) - self.d]
-                stacks.append(np.stack(hist))
-            out[key] = np.stack(stacks)
-        return out
+    def push(self, obs: Obs, state: dict[str, np.ndarray]) -> tuple[Obs, dict[str, np.ndarray]]:
+        """One frame per episode in; ``((B, d, ...) stacks, new history state)`` out."""
+        fresh = state["hist_count"] == 0
+        stacks: dict[str, np.ndarray] = {}
+        for key in self.shapes:
+            frame = np.asarray(obs[key])
+            hist = np.concatenate([state[f"hist_{key}"][:, 1:], frame[:, None]], axis=1)
+            if fresh.any():
+                hist[fresh] = frame[fresh][:, None]
+            stacks[key] = hist
+        new = {f"hist_{k}": v for k, v in stacks.items()}
+        new["hist_count"] = state["hist_count"] + 1
+        return stacks, new
 
 
-FEATURES: dict[str, str] = {
-    "hog": "stagegym.wrappers.features.hog:HOGFeature",
-    "depth": "stagegym.wrappers.features.depth:DepthFeature",
-    "cnn": "stagegym.wrappers.features.cnn:CNNFeature",
-    "tcn": "stagegym.wrappers.features.tcn:TCNFeature",
-}
+def available_features() -> list[str]:
+    """Names of the registered features (entry points of the ``stagegym.features`` group)."""
+    from stagegym import plugins
+
+    return list(plugins.available("features"))
 
 
 def feature_class(name: str) -> type[Feature]:
-    import importlib
+    """The Feature class registered as ``name`` (the ``stagegym.features`` entry points, built-ins included)."""
+    from stagegym import plugins
 
-    if name not in FEATURES:
-        raise KeyError(f"unknown feature {name!r}; choose one of {sorted(FEATURES)}.")
-    module, cls = FEATURES[name].split(":")
-    return getattr(importlib.import_module(module), cls)
+    try:
+        return plugins.load("features", name)
+    except plugins.PluginError as exc:
+        raise KeyError(str(exc)) from exc
 
 
 def make_feature(name: str, **kwargs: Any) -> Feature:
@@ -209,4 +214,4 @@ def feature_from_state(config: dict[str, Any], arrays: dict[str, np.ndarray]) ->
     return feat
 
 
-__all__ = ["FEATURES", "Feature", "FrameHistory", "Obs", "feature_class", "feature_from_state", "make_feature", "stack_indices"]
+__all__ = ["available_features", "Feature", "FrameHistory", "Obs", "feature_class", "feature_from_state", "make_feature", "stack_indices"]

@@ -1,0 +1,107 @@
+"""What defines a stage-terminal model: :class:`StageTerminalConfig` (stored in the model file as JSON),
+the model file's format constants and :class:`ModelFileError`."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, fields
+from typing import Any
+
+from stagegym.wrappers.features import make_feature
+
+MODEL_FORMAT = "stagegym-stage-terminal"
+MODEL_VERSION = 1
+CLASSIFIERS = ("knn", "svm", "rf")
+TERMINALS = (*CLASSIFIERS, "siamese")
+#: the only types a stage-terminal model file may contain beyond skops' own trusted set
+#: (scikit-learn's estimators and numpy): the Cython objects of KNN trees and decision trees
+TRUSTED_SKLEARN_TYPES = (
+    "sklearn.tree._tree.Tree",
+    "sklearn.neighbors._kd_tree.KDTree",
+    "sklearn.neighbors._ball_tree.BallTree",
+    "sklearn.metrics._dist_metrics.EuclideanDistance64",
+)
+#: default number of features kept per class by z-score selection, per feature (None: keep all)
+DEFAULT_SELECT_K: dict[str, int | None] = {"cnn": 200, "hog": None, "depth": None, "tcn": None}
+
+
+class ModelFileError(ValueError):
+    """A reward model file that is missing, corrupt, or not a stage-terminal model."""
+
+
+@dataclass
+class StageTerminalConfig:
+    """Everything that defines a stage-terminal reward model (stored in its file as JSON).
+
+    Attributes:
+        feature: ``hog``, ``depth``, ``cnn`` or ``tcn``; ``feature_kwargs`` its options.
+        classifier: stage classifier, ``knn``, ``svm`` (one-vs-one, RBF) or ``rf``.
+        terminal: terminal classifier, one of those or ``siamese``; None: same as ``classifier``.
+        select_k: per-class top-k z-score selection (None: the feature's default, 0: off).
+        w_stage, w_terminal: weights of the cumulative reward.
+        reward: ``cumulative`` or ``perceptual``.
+        stage_reward: ``expected`` or ``hard``; terminal_reward: ``hard`` or ``prob``.
+        smoothing: window (frames) of the moving average of stage probabilities (1: none).
+        monotone, hysteresis: stage-order logic (see the module docstring).
+        train_kinds: episode kinds to train on (None: all, negatives included).
+        knn_neighbors, svm_c, rf_trees, rf_max_depth: classifier settings.
+        siamese_stack, siamese_steps: the Siamese terminal network's frame stack and training steps.
+        seed: seeds every random choice of fitting.
+        blas_threads: BLAS threads while scoring (None: the process default). One frame per step
+            gains nothing from threads, and on a busy machine OpenBLAS threads fighting for cores made
+            one KNN distance product 10x slower (4 ms instead of 0.3 ms).
+    """
+
+    feature: str = "hog"
+    feature_kwargs: dict[str, Any] = field(default_factory=dict)
+    classifier: str = "rf"
+    terminal: str | None = None
+    select_k: int | None = None
+    w_stage: float = 1.0
+    w_terminal: float = 1.0
+    reward: str = "cumulative"
+    stage_reward: str = "expected"
+    terminal_reward: str = "hard"
+    smoothing: int = 1
+    monotone: bool = False
+    hysteresis: int = 3
+    train_kinds: list[str] | None = None
+    knn_neighbors: int = 5
+    svm_c: float = 10.0
+    rf_trees: int = 100
+    rf_max_depth: int | None = 16
+    siamese_stack: int = 3
+    siamese_steps: int = 300
+    seed: int = 0
+    blas_threads: int | None = 1
+
+    #: options that change how a fitted model scores, not what it learned (make_stage_terminal kwargs)
+    RUNTIME = ("w_stage", "w_terminal", "reward", "stage_reward", "terminal_reward", "smoothing", "monotone", "hysteresis", "blas_threads")
+
+    def __post_init__(self) -> None:
+        if self.classifier not in CLASSIFIERS:
+            raise ValueError(f"classifier={self.classifier!r} is not one of {CLASSIFIERS}")
+        if self.terminal is None:
+            self.terminal = self.classifier
+        if self.terminal not in TERMINALS:
+            raise ValueError(f"terminal={self.terminal!r} is not one of {TERMINALS}")
+        if self.reward not in ("cumulative", "perceptual"):
+            raise ValueError(f"reward={self.reward!r} must be 'cumulative' or 'perceptual'")
+        if self.stage_reward not in ("expected", "hard"):
+            raise ValueError(f"stage_reward={self.stage_reward!r} must be 'expected' or 'hard'")
+        if self.terminal_reward not in ("hard", "prob"):
+            raise ValueError(f"terminal_reward={self.terminal_reward!r} must be 'hard' or 'prob'")
+        if self.smoothing < 1 or self.hysteresis < 1:
+            raise ValueError(f"smoothing and hysteresis must be >= 1, got {self.smoothing}, {self.hysteresis}")
+        if self.select_k is None:
+            self.select_k = DEFAULT_SELECT_K.get(self.feature)
+        if self.select_k == 0:
+            self.select_k = None
+        make_feature(self.feature, **self.feature_kwargs)  # validates the name and kwargs early
+
+    def to_json(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> StageTerminalConfig:
+        known = {f.name for f in fields(cls)}
+        return cls(**{k: v for k, v in data.items() if k in known})

@@ -1,0 +1,56 @@
+"""The ``stage-terminal`` entry point: wrap an env with a fitted model file."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+
+from stagegym.contracts import RewardPlugin
+from stagegym.wrappers.base import LearnedReward
+from stagegym.wrappers.stage_terminal.config import StageTerminalConfig
+from stagegym.wrappers.stage_terminal.model import StageTerminalModel
+
+
+def _need_path(model_path: str | Path | None) -> Path:
+    if model_path is None:
+        raise ValueError(
+            "the stage-terminal reward needs model_path=PATH of a fitted model; make one with "
+            "`stagegym demos collect ENV --out demos.h5` then `stagegym rewards fit stage-terminal --data demos.h5 --out model.zip`."
+        )
+    return Path(model_path)
+
+
+def load_configured(model_path: str | Path | None, **options: Any) -> StageTerminalModel:
+    """The model at ``model_path`` with the run-time ``options`` (weights, smoothing, stage order) applied."""
+    model = StageTerminalModel.load(_need_path(model_path))
+    if options:
+        model.set_options(**options)
+    return model
+
+
+def make_stage_terminal(env: gym.Env, model_path: str | Path | None = None, *, check_env_id: bool = True, **options: Any) -> LearnedReward:
+    """Entry point ``stage-terminal``: ``env`` with the learned stage-terminal reward of the model at ``model_path``.
+
+    ``options`` change how it scores (``w_stage``, ``w_terminal``, ``reward``, ``stage_reward``,
+    ``terminal_reward``, ``smoothing``, ``monotone``, ``hysteresis``); ``check_env_id=False`` allows a
+    model fitted on another env.
+    """
+    return LearnedReward(env, load_configured(model_path, **options), check_env_id=check_env_id)
+
+
+def stage_terminal_env_kwargs(model_path: str | Path | None = None, **options: Any) -> dict[str, Any]:
+    """The env kwargs the model at ``model_path`` needs (image size, camera, depth)."""
+    options.pop("check_env_id", None)
+    return load_configured(model_path, **options).env_kwargs()
+
+
+plugin = RewardPlugin(
+    name="stage-terminal",
+    wrap=make_stage_terminal,
+    model=StageTerminalModel,
+    config=StageTerminalConfig,
+    env_kwargs=stage_terminal_env_kwargs,
+    doc="stage classifier + terminal classifier on visual features (HOG / CNN / TCN / depth with KNN / SVM / RF)",
+)
