@@ -1,17 +1,22 @@
-"""Behaviour cloning from expert demonstrations (state observations)."""
+"""Behaviour cloning from expert demonstrations (state observations).
+
+The demonstrations are recorded in memory by :func:`stagegym.data.record_rollouts` (the same recorder,
+episodes and labels as a ``stagegym demos collect`` file) and read as :class:`stagegym.data.Transitions`.
+"""
 
 from __future__ import annotations
 
 import time
 from pathlib import Path
+from typing import ClassVar
 
 import gymnasium as gym
 import numpy as np
 import torch
 
-from stagegym.contracts import Agent, Budget, EnvFactory, Policy
-from stagegym.baselines.demos import collect_expert_demos
 from stagegym.baselines.nets import Regressor, fit_regressor
+from stagegym.contracts import Agent, Budget, EnvFactory, FunctionPolicy, Policy
+from stagegym.data import Transitions, record_rollouts
 
 
 def _state(obs) -> np.ndarray:
@@ -22,6 +27,11 @@ def _state(obs) -> np.ndarray:
     return np.asarray(obs)
 
 
+def expert_transitions(make_env: EnvFactory, episodes: int, *, seed: int, noise: float) -> Transitions:
+    """State transitions of ``episodes`` successful expert episodes (seeds from ``seed`` on; no images)."""
+    return record_rollouts(make_env, episodes, seed=seed, noise=noise, pixels=False).transitions()
+
+
 class BCAgent(Agent):
     """Regress the expert's actions on the state (MSE, tanh head).
 
@@ -30,6 +40,8 @@ class BCAgent(Agent):
     """
 
     name = "bc"
+    cost: ClassVar[int] = 1
+    doc: ClassVar[str] = "behaviour cloning from expert demos"
 
     def __init__(self, episodes: int = 20, noise: float = 0.1, epochs: int = 60, hidden: tuple[int, ...] = (256, 256)) -> None:
         super().__init__()
@@ -39,7 +51,7 @@ class BCAgent(Agent):
 
     def learn(self, make_env: EnvFactory, *, budget: Budget, seed: int, log_dir: Path | None = None) -> None:
         t0 = time.perf_counter()
-        demos = collect_expert_demos(make_env, self.episodes, seed=100_000 + 1000 * seed, noise=self.noise)
+        demos = expert_transitions(make_env, self.episodes, seed=100_000 + 1000 * seed, noise=self.noise)
         self.net, self.losses = fit_regressor(demos.obs, demos.actions, epochs=self.epochs, seed=seed, hidden=self.hidden)
         self.stats = {"demo_steps": float(len(demos)), "train_seconds": time.perf_counter() - t0}
         if log_dir is not None:
@@ -50,4 +62,4 @@ class BCAgent(Agent):
         if self.net is None:
             raise RuntimeError(f"{self.name}: call learn() before policy().")
         net = self.net
-        return lambda obs: net.predict(_state(obs).astype(np.float32))
+        return FunctionPolicy(lambda obs: net.predict(_state(obs).astype(np.float32)))

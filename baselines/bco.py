@@ -5,14 +5,14 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
+from typing import ClassVar
 
 import gymnasium as gym
 import numpy as np
 
-from stagegym.contracts import Agent, Budget, EnvFactory, Policy
-from stagegym.baselines.bc import _state
-from stagegym.baselines.demos import collect_expert_demos
+from stagegym.baselines.bc import _state, expert_transitions
 from stagegym.baselines.nets import Regressor, fit_regressor
+from stagegym.contracts import Agent, Budget, EnvFactory, FunctionPolicy, Policy
 
 
 def collect_interaction(make_env: EnvFactory, steps: int, seed: int, act=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -57,6 +57,8 @@ class BCOAgent(Agent):
     """
 
     name = "bco"
+    cost: ClassVar[int] = 1
+    doc: ClassVar[str] = "behaviour cloning from observation (inverse dynamics from own interaction)"
 
     def __init__(self, episodes: int = 20, rounds: int = 2, epochs: int = 60) -> None:
         super().__init__()
@@ -68,7 +70,7 @@ class BCOAgent(Agent):
 
     def learn(self, make_env: EnvFactory, *, budget: Budget, seed: int, log_dir: Path | None = None) -> None:
         t0 = time.perf_counter()
-        demos = collect_expert_demos(make_env, self.episodes, seed=100_000 + 1000 * seed, noise=0.1)
+        demos = expert_transitions(make_env, self.episodes, seed=100_000 + 1000 * seed, noise=0.1)
         per_round = max(budget.env_steps // self.rounds, 200)
         probe = make_env()
         dims = getattr(probe.unwrapped, "proprio_dim", None)
@@ -97,4 +99,4 @@ class BCOAgent(Agent):
         if self.net is None:
             raise RuntimeError(f"{self.name}: call learn() before policy().")
         net = self.net
-        return lambda obs: net.predict(_state(obs).astype(np.float32))
+        return FunctionPolicy(lambda obs: net.predict(_state(obs).astype(np.float32)))

@@ -14,13 +14,13 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from stagegym.contracts import Agent, Budget, EnvFactory, Policy
+from stagegym.contracts import Agent, Budget, CurvePoint, EnvFactory, Obs, Policy, as_policy
 
 ALGORITHMS = ("ppo", "sac", "td3", "a2c", "ddpg")
 
@@ -37,14 +37,18 @@ def policy_for(space: spaces.Space) -> str:
 
 
 def evaluate_stages(env: gym.Env, act: Policy, episodes: int, seed: int) -> dict[str, Any]:
-    """Run ``episodes`` evaluation episodes; return per-stage and overall success rates and mean return."""
+    """Run ``episodes`` evaluation episodes; return per-stage and overall success rates and mean return.
+
+    ``act`` is a :class:`~stagegym.contracts.Policy` (reset after every env reset) or a plain function."""
+    policy = as_policy(act)
     n_stages = env.unwrapped.task.num_stages
     done = np.zeros((episodes, n_stages), dtype=bool)
     returns = np.zeros(episodes)
     for ep in range(episodes):
         obs, info = env.reset(seed=seed + ep)
+        policy.reset()
         while True:
-            obs, reward, terminated, truncated, info = env.step(act(obs))
+            obs, reward, terminated, truncated, info = env.step(policy(obs))
             returns[ep] += float(reward)
             if terminated or truncated:
                 break
@@ -61,7 +65,7 @@ def _callbacks(agent: SB3Agent, make_env: EnvFactory, budget: Budget, seed: int)
 
     class StageEval(BaseCallback):
         """Evaluates per-stage success every ``eval_freq`` steps, logs it (TensorBoard/CSV) and keeps
-        the learning curve; stops training once the wall-time budget is spent."""
+        the learning curve (``agent.curve``); stops training once the wall-time budget is spent."""
 
         def __init__(self) -> None:
             super().__init__()
@@ -72,15 +76,32 @@ def _callbacks(agent: SB3Agent, make_env: EnvFactory, budget: Budget, seed: int)
         def _on_step(self) -> bool:
             if agent.eval_freq and self.num_timesteps >= self.next_eval:
                 self.next_eval += agent.eval_freq
-                res = evaluate_stages(self.eval_env, agent._act, agent.eval_episodes, seed=10_000 + seed)
+                res = evaluate_stages(self.eval_env, agent.policy(self.eval_env), agent.eval_episodes, seed=10_000 + seed)
+                point: CurvePoint = {"env_steps": float(self.num_timesteps), "success": res["success"], "return": res["return"]}
                 for k, rate in enumerate(res["stage_success"]):
                     self.logger.record(f"eval/stage_{k}_success", rate)
+                    point[f"stage_{k}_success"] = float(rate)
                 self.logger.record("eval/success", res["success"])
                 self.logger.record("eval/return", res["return"])
-                agent.curve.append({"env_steps": int(self.num_timesteps), **res})
+                agent.curve.append(point)
             return time.perf_counter() - self.t0 < budget.wall_time_s
 
     return StageEval()
+
+
+class SB3Policy:
+    """The deterministic action of a trained SB3 model (its policies keep no episodic memory, so
+    :meth:`reset` has nothing to clear)."""
+
+    def __init__(self, model: Any) -> None:
+        self.model = model
+
+    def __call__(self, obs: Obs) -> np.ndarray:
+        action, _ = self.model.predict(obs, deterministic=True)
+        return action
+
+    def reset(self) -> None:
+        return None
 
 
 class SB3Agent(Agent):
@@ -89,8 +110,11 @@ class SB3Agent(Agent):
     The policy class follows the observation space (Mlp / Cnn / MultiInput); ``n_envs`` copies of the
     env run in a Dummy or Subproc vector env; ``log_dir`` receives TensorBoard logs when tensorboard
     is installed (CSV otherwise). ``eval_freq`` > 0 evaluates per-stage success during training and
-    keeps it in ``curve`` (a learning curve for the report).
+    keeps it in ``curve`` (points with ``env_steps``, ``success``, ``return`` and ``stage_<k>_success``,
+    the learning curve of the report). The registered agents are the subclasses below, one per algorithm.
     """
+
+    cost: ClassVar[int] = 2
 
     def __init__(
         self,
@@ -108,7 +132,7 @@ class SB3Agent(Agent):
             raise ValueError(f"unknown SB3 algorithm {algo!r}; choose from {ALGORITHMS}.")
         if vec_env not in ("dummy", "subproc"):
             raise ValueError(f"vec_env must be 'dummy' or 'subproc', got {vec_env!r}.")
-        self.name = algo
+        self.name = algo  # the algorithm's name, also for the subclasses (which fix it)
         self.algo = algo
         self.n_envs = n_envs
         self.vec_env = vec_env
@@ -116,7 +140,6 @@ class SB3Agent(Agent):
         self.eval_episodes = eval_episodes
         self.algo_kwargs = dict(algo_kwargs or {})
         self.model = None
-        self.curve: list[dict[str, Any]] = []
 
     def learn(self, make_env: EnvFactory, *, budget: Budget, seed: int, log_dir: Path | None = None) -> None:
         import stable_baselines3 as sb3
@@ -150,11 +173,39 @@ class SB3Agent(Agent):
         self.stats = {"train_steps": float(self.model.num_timesteps), "train_seconds": time.perf_counter() - t0}
         venv.close()
 
-    def _act(self, obs) -> np.ndarray:
-        action, _ = self.model.predict(obs, deterministic=True)
-        return action
-
     def policy(self, env: gym.Env) -> Policy:
         if self.model is None:
             raise RuntimeError(f"{self.name}: call learn() before policy().")
-        return self._act
+        return SB3Policy(self.model)
+
+
+class _OneAlgorithm(SB3Agent):
+    """An :class:`SB3Agent` with the algorithm fixed by the class's ``name`` (what the agent registry names)."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(self.name, **kwargs)
+
+
+class PPOAgent(_OneAlgorithm):
+    name = "ppo"
+    doc = "Stable-Baselines3 PPO (on-policy, clipped policy gradient)"
+
+
+class SACAgent(_OneAlgorithm):
+    name = "sac"
+    doc = "Stable-Baselines3 SAC (off-policy, maximum-entropy actor-critic)"
+
+
+class TD3Agent(_OneAlgorithm):
+    name = "td3"
+    doc = "Stable-Baselines3 TD3 (off-policy, twin delayed deterministic policy gradient)"
+
+
+class A2CAgent(_OneAlgorithm):
+    name = "a2c"
+    doc = "Stable-Baselines3 A2C (on-policy, synchronous advantage actor-critic)"
+
+
+class DDPGAgent(_OneAlgorithm):
+    name = "ddpg"
+    doc = "Stable-Baselines3 DDPG (off-policy, deterministic policy gradient)"
