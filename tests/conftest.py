@@ -7,8 +7,12 @@ import numpy as np
 import pytest
 
 import stagegym
+from stagegym.envs.registry import register_env
+from stagegym.templates.env import TemplateReachEnv
 
-ENV_IDS = stagegym.env_ids()
+#: every registered env, plus the template env a newcomer copies (it must pass the same suite)
+TEMPLATE_ENV_ID = register_env(TemplateReachEnv)
+ENV_IDS = [*stagegym.env_ids(), TEMPLATE_ENV_ID]
 
 
 def rollout(env: gym.Env, actions: np.ndarray, seed: int):

@@ -23,9 +23,9 @@ ALLOWED_WARNINGS = (
 
 
 def test_every_task_is_registered():
-    assert ENV_IDS == ["stagegym/Tetris-v0", "stagegym/KitAssembly-v0", "stagegym/PushBall-v0"]
+    assert sorted(stagegym.env_ids()) == ["stagegym/KitAssembly-v0", "stagegym/PushBall-v0", "stagegym/Tetris-v0"]
     stages = {i: gym.make(i).unwrapped.task.num_stages for i in ENV_IDS}
-    assert stages == {"stagegym/Tetris-v0": 4, "stagegym/KitAssembly-v0": 5, "stagegym/PushBall-v0": 3}
+    assert stages == {"stagegym/Tetris-v0": 4, "stagegym/KitAssembly-v0": 5, "stagegym/PushBall-v0": 3, "stagegym/TemplateReach-v0": 2}
 
 
 @pytest.mark.parametrize("obs_mode", ["state", "pixels", "pixels+state"])

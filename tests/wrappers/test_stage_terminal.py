@@ -414,7 +414,7 @@ def test_siamese_terminal_model_round_trips_and_scores_online_like_offline(ds, t
 def test_bench_runs_the_learned_reward_with_its_model(model_path, tmp_path):
     """`stagegym bench --reward stage-terminal` with the model path given through reward_kwargs."""
     from stagegym.bench.config import make_config
-    from stagegym.bench.runner import run_bench
+    from stagegym.bench.run import run_bench
     from stagegym.bench.store import read_records
 
     cfg = make_config(
@@ -426,7 +426,6 @@ def test_bench_runs_the_learned_reward_with_its_model(model_path, tmp_path):
         workers=0,
         out=tmp_path / "results.jsonl",
         report=False,
-        env_kwargs={"obs_mode": "pixels", "depth": True},
         reward_kwargs={"stage-terminal": {"model_path": str(model_path)}},
     )
     run_bench(cfg, show_progress=False)
@@ -435,6 +434,8 @@ def test_bench_runs_the_learned_reward_with_its_model(model_path, tmp_path):
     for r in records.values():
         assert r["status"] == "ok", r.get("error")
         assert r["run"]["reward_kwargs"] == {"model_path": str(model_path)}
+        # the grid names no env kwargs: the plugin declares what its model needs and the bench merges it
+        assert r["run"]["env_kwargs"] == {} and r["env_kwargs"]["depth"] is True and r["env_kwargs"]["width"] == 64
     assert records["expert"]["metrics"]["success"] == 1.0 and records["random"]["metrics"]["success"] == 0.0
     # the learned reward is a real signal: it rises with the true progress on the expert's episode
     assert records["expert"]["metrics"]["return_spearman"] > 0.5
