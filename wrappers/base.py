@@ -233,10 +233,12 @@ def available_rewards() -> dict[str, Any]:
 
 def load_reward_plugin(name: str) -> RewardPlugin:
     """The :class:`RewardPlugin` registered as ``name`` (a bare ``wrap(env, **kw)`` function is accepted too)."""
-    try:
-        obj = plugins.load("rewards", name)
-    except plugins.PluginError as exc:
-        raise KeyError(str(exc)) from exc
+    if name not in available_rewards() and ":" not in name:
+        try:
+            plugins.load("rewards", name)
+        except plugins.PluginError as exc:  # unknown: a KeyError listing the registered ones
+            raise KeyError(str(exc)) from exc
+    obj = plugins.load("rewards", name)  # a registered plugin that does not import raises PluginError
     if isinstance(obj, RewardPlugin):
         return obj
     if callable(obj):
