@@ -12,7 +12,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env as gym_check_env
 
 import stagegym
-from tests.conftest import ENV_IDS, rollout
+from tests.conftest import ENV_IDS, TEMPLATE_ENV_ID, rollout
 
 # Warnings gymnasium's checker may raise for design choices documented in the env classes.
 ALLOWED_WARNINGS = (
@@ -131,9 +131,9 @@ def test_set_state_restores_progress_into_a_fresh_env(env_id):
     expert = env.expert(seed=2)
     for _ in range(400):
         obs, _, term, trunc, info = env.step(expert.act(obs))
-        if info["stage"] >= 2 or term or trunc:
+        if info["stage"] >= min(2, env.task.num_stages - 1) or term or trunc:
             break
-    assert info["stage"] >= 2
+    assert info["stage"] >= min(2, env.task.num_stages - 1) and not term
     other = gym.make(env_id).unwrapped
     other.reset(seed=99)
     other.set_state(env.get_state())
@@ -202,5 +202,5 @@ def test_make_without_import_uses_module_prefix():
 
 def test_env_ids_function_matches_gym_registry():
     registered = sorted(k for k in gym.registry if k.startswith("stagegym/"))
-    assert registered == sorted(stagegym.env_ids())
+    assert registered == sorted([*stagegym.env_ids(), TEMPLATE_ENV_ID])
     assert gym.spec("stagegym/KitAssembly-v0").max_episode_steps == 300

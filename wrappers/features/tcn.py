@@ -37,11 +37,6 @@ def conv_encoder(in_channels: int, dim: int):
     )  # fmt: skip
 
 
-def _encoder(in_channels: int, dim: int):
-    """:func:`conv_encoder`, under the name the stage-terminal wrapper still imports."""
-    return conv_encoder(in_channels, dim)
-
-
 def sample_triplets(
     episodes: np.ndarray, n: int, window: int, rng: np.random.Generator, *, cross_episode: float = 0.0
 ) -> np.ndarray:

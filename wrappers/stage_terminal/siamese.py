@@ -33,12 +33,12 @@ class SiameseTerminal:
         import torch
         from torch import nn
 
-        from stagegym.wrappers.features.tcn import _encoder
+        from stagegym.wrappers.features.tcn import conv_encoder
 
         class Net(nn.Module):
             def __init__(self, c: int, d: int) -> None:
                 super().__init__()
-                self.encoder = _encoder(c, d)
+                self.encoder = conv_encoder(c, d)
                 self.head = nn.Linear(d, 2)
 
             def embed(self, x):
