@@ -51,9 +51,10 @@ class BCAgent(Agent):
 
     def learn(self, make_env: EnvFactory, *, budget: Budget, seed: int, log_dir: Path | None = None) -> None:
         t0 = time.perf_counter()
-        demos = expert_transitions(make_env, self.episodes, seed=100_000 + 1000 * seed, noise=self.noise)
+        episodes = int(budget.extra("demos", self.episodes))  # a grid may budget the demonstrations per run
+        demos = expert_transitions(make_env, episodes, seed=100_000 + 1000 * seed, noise=self.noise)
         self.net, self.losses = fit_regressor(demos.obs, demos.actions, epochs=self.epochs, seed=seed, hidden=self.hidden)
-        self.stats = {"demo_steps": float(len(demos)), "train_seconds": time.perf_counter() - t0}
+        self.stats = {"demos": float(episodes), "demo_steps": float(len(demos)), "train_seconds": time.perf_counter() - t0}
         if log_dir is not None:
             Path(log_dir).mkdir(parents=True, exist_ok=True)
             torch.save(self.net.state_dict(), Path(log_dir) / f"{self.name}.pt")

@@ -18,7 +18,7 @@ never change the rewards of the live episode.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar, Protocol, runtime_checkable
@@ -125,9 +125,6 @@ class RewardOutput:
     potential: np.ndarray | None = None
     extras: dict[str, np.ndarray] = field(default_factory=dict)
 
-    def __len__(self) -> int:
-        return int(np.shape(self.reward)[0])
-
 
 class RewardModel(ABC):
     """A reward learned from demonstrations. It sees observations only, never ground-truth info.
@@ -186,12 +183,6 @@ def tile_state(state: RewardState, k: int) -> RewardState:
     return out
 
 
-def take_state(state: RewardState, index: int | Sequence[int] | np.ndarray) -> RewardState:
-    """The states of the episodes at ``index`` (an int keeps a batch axis of 1), as copies."""
-    idx = [index] if isinstance(index, (int, np.integer)) else np.asarray(index)
-    return {k: np.asarray(v)[idx].copy() for k, v in state.items()}
-
-
 def copy_state(state: RewardState) -> RewardState:
     return {k: np.array(v, copy=True) for k, v in state.items()}
 
@@ -229,9 +220,6 @@ class RewardPlugin:
     env_kwargs: Callable[..., dict[str, Any]] | None = None
     doc: str = ""
 
-    def __call__(self, env: gym.Env, **kwargs: Any) -> gym.Env:
-        return self.wrap(env, **kwargs)
-
     def required_env_kwargs(self, **reward_kwargs: Any) -> dict[str, Any]:
         return dict(self.env_kwargs(**reward_kwargs)) if self.env_kwargs is not None else {}
 
@@ -261,6 +249,5 @@ __all__ = [
     "as_policy",
     "copy_state",
     "states_equal",
-    "take_state",
     "tile_state",
 ]

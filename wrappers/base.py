@@ -174,18 +174,19 @@ class EnvReward(gym.Wrapper):
             raise ValueError(f"EnvReward kind must be 'sparse' or 'dense', got {kind!r}")
         super().__init__(env)
         self.kind = kind
-        self._potential = 0.0
+        #: the env's potential after the last reset or step (the dense reward is its change)
+        self.previous_potential = 0.0
 
     def reset(self, **kwargs):
         obs, info = self.env.reset(**kwargs)
-        self._potential = float(info["potential"])
+        self.previous_potential = float(info["potential"])
         return obs, info
 
     def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action)
         info = {**info, "env_reward": float(reward)}
-        out = env_reward(self.kind, info["stage_completed"], self._potential, info["potential"])
-        self._potential = float(info["potential"])
+        out = env_reward(self.kind, info["stage_completed"], self.previous_potential, info["potential"])
+        self.previous_potential = float(info["potential"])
         return obs, out, terminated, truncated, info
 
 

@@ -4,7 +4,8 @@
 * :mod:`.search` — :func:`cem_search` over open-loop action sequences
 * :mod:`.stage_loop` — :class:`StageLoop`, stage classifiers and judges (the oracle ones)
 * :mod:`.sim` — :class:`CEMPlanner` / :class:`CEMAgent` (``cem-sim``): the simulator as the model
-* :mod:`.latent` — the latent variable model and :class:`LatentCEMAgent` (``cem-latent``)
+* :mod:`.latent_model` — BODA's latent variable model, its ELBO, files and training
+* :mod:`.latent` — MPC-CEM in that latent space: :class:`LatentCEMPlanner`, :class:`LatentCEMAgent` (``cem-latent``)
 """
 
 from stagegym.baselines.planning.config import CEMConfig, StageLoopConfig

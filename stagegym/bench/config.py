@@ -22,6 +22,9 @@ A TOML grid (keys at the top level or under ``[bench]``)::
 
     [agent_overrides.cem-sim]   # budget / episodes for one agent only
     episodes = 5
+
+    [agent_overrides.bc.extras] # agent-specific budget terms (Budget.extras), e.g. demonstrations
+    demos = 10
 """
 
 from __future__ import annotations
@@ -37,7 +40,7 @@ from typing import Any
 DEFAULT_AGENTS: tuple[str, ...] = ("expert", "random", "cem-sim", "ppo")
 BACKENDS: tuple[str, ...] = ("local", "ray")
 #: keys an ``agent_overrides`` entry may set (they enter the run key, so resume stays exact)
-OVERRIDABLE: tuple[str, ...] = ("env_steps", "planner_iterations", "wall_time_s", "episodes")
+OVERRIDABLE: tuple[str, ...] = ("env_steps", "planner_iterations", "wall_time_s", "episodes", "extras")
 #: evaluation episode ``i`` of training seed ``s`` resets with ``EVAL_SEED_BASE + 1000 * s + i``: far
 #: from the seeds agents train and collect demonstrations with, so evaluation is on unseen episodes
 EVAL_SEED_BASE = 1_000_000
@@ -243,6 +246,8 @@ def validate(cfg: BenchConfig) -> None:
         bad = sorted(set(over) - set(OVERRIDABLE))
         if bad:
             raise ValueError(f"agent_overrides[{agent!r}] has keys {bad}; allowed: {list(OVERRIDABLE)}.")
+        if not isinstance(over.get("extras", {}), dict):
+            raise ValueError(f"agent_overrides[{agent!r}].extras must be a table of budget terms (e.g. demos = 10), got {over['extras']!r}.")
     for agent, kw in cfg.agent_kwargs.items():
         if not isinstance(kw, dict):
             raise ValueError(f"agent_kwargs[{agent!r}] must be a table of constructor kwargs, got {kw!r}.")
@@ -286,10 +291,16 @@ class RunSpec:
     agent_kwargs: dict[str, Any] = field(default_factory=dict, hash=False)
     env_kwargs: dict[str, Any] = field(default_factory=dict, hash=False)
     reward_kwargs: dict[str, Any] = field(default_factory=dict, hash=False)
+    #: agent-specific budget terms (``Budget.extras``)
+    budget_extras: dict[str, Any] = field(default_factory=dict, hash=False)
 
     @property
     def budget(self) -> dict[str, Any]:
-        return {"env_steps": self.env_steps, "planner_iterations": self.planner_iterations, "wall_time_s": float(self.wall_time_s)}
+        """The run's budget as recorded (``extras`` only when set, so runs without them keep their keys)."""
+        out: dict[str, Any] = {"env_steps": self.env_steps, "planner_iterations": self.planner_iterations, "wall_time_s": float(self.wall_time_s)}
+        if self.budget_extras:
+            out["extras"] = dict(self.budget_extras)
+        return out
 
     def key_dict(self) -> dict[str, Any]:
         """What makes two runs the same run. The agent/env kwargs are in too: a run with other
@@ -350,6 +361,7 @@ def expand(cfg: BenchConfig, *, agents: list[str] | None = None) -> list[RunSpec
                             agent_kwargs=dict(kwargs),
                             env_kwargs=dict(cfg.env_kwargs),
                             reward_kwargs=dict(cfg.reward_kwargs.get(reward, {})),
+                            budget_extras=dict(over.get("extras", {})),
                         )
                     )
     return specs

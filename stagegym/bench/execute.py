@@ -182,7 +182,9 @@ def execute_run(spec: RunSpec, *, log_root: str | None = None, config: dict[str,
         log_dir = Path(log_root) / spec.run_id if log_root else None
         if log_dir is not None:
             log_dir.mkdir(parents=True, exist_ok=True)
-        budget = Budget(env_steps=spec.env_steps, planner_iterations=spec.planner_iterations, wall_time_s=spec.wall_time_s)
+        budget = Budget(
+            env_steps=spec.env_steps, planner_iterations=spec.planner_iterations, wall_time_s=spec.wall_time_s, extras=spec.budget_extras
+        )
         t_train = time.perf_counter()
         agent.learn(make_env, budget=budget, seed=spec.seed, log_dir=log_dir)
         train_s = time.perf_counter() - t_train

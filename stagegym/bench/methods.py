@@ -53,8 +53,11 @@ def _variant(rec: dict[str, Any]) -> dict[str, Any]:
     """Every field of a run's identity, other than env, agent, reward and seed, that can tell two
     methods apart; flattened so the label can name just the fields that vary."""
     run = rec["run"]
+    budget = dict(run["budget"])
+    extras = budget.pop("extras", {})
     return {
-        **run["budget"],
+        **budget,
+        **{f"extras.{k}": v for k, v in extras.items()},
         "episodes": run["episodes"],
         **{f"kw.{k}": v for k, v in run.get("agent_kwargs", {}).items()},
         **{f"env.{k}": v for k, v in run.get("env_kwargs", {}).items()},

@@ -10,15 +10,8 @@ import torch
 from stagegym.contracts import Budget
 from stagegym.data import record_rollouts
 from stagegym.baselines.planning import CEMConfig, StageLoopConfig
-from stagegym.baselines.planning.latent import (
-    LatentAgentConfig,
-    LatentCEMAgent,
-    LatentModel,
-    LatentModelConfig,
-    pixel_env,
-    stage_instructions,
-    train_model,
-)
+from stagegym.baselines.planning.latent import LatentAgentConfig, LatentCEMAgent
+from stagegym.baselines.planning.latent_model import LatentModel, LatentModelConfig, pixel_env, stage_instructions, train_model
 
 ENV_ID = "stagegym/PushBall-v0"
 TINY = LatentModelConfig(action_dim=5, latent_dim=8, channels=(8, 16, 16, 32), hidden=64)

@@ -3,6 +3,7 @@ so a grid file need not repeat them, and a grid that contradicts them fails befo
 
 from __future__ import annotations
 
+import gymnasium as gym
 import pytest
 
 from stagegym.bench.config import make_config
@@ -65,3 +66,21 @@ def test_the_run_env_gets_the_reward_kwargs_without_the_grid_repeating_them(fake
     assert SEEN and all(s["obs_mode"] == "pixels" and s["width"] == 64 for s in SEEN), "every env of the run"
     assert rec["env_kwargs"] == {"obs_mode": "pixels", "width": 64}, "the record says what gym.make got"
     assert rec["run"]["env_kwargs"] == {}, "the run key stays what the grid asked for, so resume is unchanged"
+
+
+def test_agent_budget_extras_reach_the_agent_and_the_run_key():
+    """``[agent_overrides.bc.extras] demos = 2`` becomes Budget.extras of that agent's runs only."""
+    from stagegym.baselines.bc import BCAgent
+    from stagegym.bench.config import expand, make_config
+    from stagegym.contracts import Budget
+
+    cfg = make_config(env=["PushBall"], reward=["dense"], agent=["bc", "random"], seeds=[0],
+                      agent_overrides={"bc": {"extras": {"demos": 2}}})  # fmt: skip
+    specs = {s.agent: s for s in expand(cfg)}
+    assert specs["bc"].budget["extras"] == {"demos": 2} and "extras" not in specs["random"].budget
+    assert '"extras":{"demos":2}' in specs["bc"].key
+    with pytest.raises(ValueError, match=r"extras must be a table"):
+        make_config(env=["PushBall"], agent=["bc"], agent_overrides={"bc": {"extras": 3}})
+    agent = BCAgent(episodes=5, epochs=1)
+    agent.learn(lambda: gym.make("stagegym/PushBall-v0"), budget=Budget(extras={"demos": 2}), seed=0)
+    assert agent.stats["demos"] == 2.0

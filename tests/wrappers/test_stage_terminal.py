@@ -439,3 +439,11 @@ def test_bench_runs_the_learned_reward_with_its_model(model_path, tmp_path):
     assert records["expert"]["metrics"]["success"] == 1.0 and records["random"]["metrics"]["success"] == 0.0
     # the learned reward is a real signal: it rises with the true progress on the expert's episode
     assert records["expert"]["metrics"]["return_spearman"] > 0.5
+
+
+def test_plugin_env_kwargs_come_from_the_file_alone(model, model_path):
+    """What the bench merges per run is read from model.json without loading the estimators, and equals the model's."""
+    from stagegym.wrappers.stage_terminal.plugin import stage_terminal_env_kwargs
+
+    need = stage_terminal_env_kwargs(model_path)
+    assert need == model.env_kwargs() == {"width": 64, "height": 64, "camera": "desk_cam", "obs_mode": "pixels+state", "depth": True}

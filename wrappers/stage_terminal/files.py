@@ -54,10 +54,9 @@ def save_model(model: StageTerminalModel, path: str | Path) -> None:
             z.writestr("terminal.skops", model.terminal_head.to_bytes())
 
 
-def load_model(cls: type[StageTerminalModel], path: str | Path) -> StageTerminalModel:
-    """Read a model written by :func:`save_model`, refusing anything that is not one with a ModelFileError."""
-    from safetensors.numpy import load as st_load
-
+def _read(path: str | Path, members: tuple[str, ...]) -> tuple[dict, dict[str, bytes]]:
+    """``model.json`` of the model file at ``path`` (format and version checked) and the raw bytes of
+    ``members`` present in it; anything that is not a readable stage-terminal file is a ModelFileError."""
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(
@@ -70,21 +69,37 @@ def load_model(cls: type[StageTerminalModel], path: str | Path) -> StageTerminal
             if missing:
                 raise ModelFileError(f"{path} is a zip but not a stage-terminal model (missing {sorted(missing)}).")
             doc = json.loads(z.read("model.json"))
-            arrays = st_load(z.read("arrays.safetensors"))
-            stage_bytes = z.read("stage.skops")
-            term_bytes = z.read("terminal.skops") if "terminal.skops" in names else None
+            raw = {m: z.read(m) for m in members if m in names}
     except zipfile.BadZipFile as exc:
         raise ModelFileError(f"{path} is not a stage-terminal model file (not a zip: corrupt or truncated); refit it.") from exc
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise ModelFileError(f"{path}: model.json is corrupt ({exc}); refit the model.") from exc
     except ModelFileError:
         raise
-    except Exception as exc:  # noqa: BLE001 - zlib/safetensors errors of a damaged file
+    except Exception as exc:  # noqa: BLE001 - zlib errors of a damaged file
         raise ModelFileError(f"{path} is damaged ({type(exc).__name__}: {exc}); refit the model.") from exc
     if doc.get("format") != MODEL_FORMAT:
         raise ModelFileError(f"{path} holds a {doc.get('format')!r} model, not {MODEL_FORMAT!r}.")
     if int(doc.get("version", 0)) > MODEL_VERSION:
         raise ModelFileError(f"{path} was written by a newer stagegym (model version {doc['version']}); upgrade stagegym.")
+    return doc, raw
+
+
+def read_document(path: str | Path) -> dict:
+    """``model.json`` alone (config, metadata): what a caller needs without loading the estimators."""
+    return _read(path, ())[0]
+
+
+def load_model(cls: type[StageTerminalModel], path: str | Path) -> StageTerminalModel:
+    """Read a model written by :func:`save_model`, refusing anything that is not one with a ModelFileError."""
+    from safetensors.numpy import load as st_load
+
+    doc, raw = _read(path, ("arrays.safetensors", "stage.skops", "terminal.skops"))
+    try:
+        arrays = st_load(raw["arrays.safetensors"])
+    except Exception as exc:  # noqa: BLE001 - safetensors errors of a damaged entry
+        raise ModelFileError(f"{path}: arrays.safetensors is damaged ({type(exc).__name__}: {exc}); refit the model.") from exc
+    stage_bytes, term_bytes = raw["stage.skops"], raw.get("terminal.skops")
     weights = doc.get("feature", {}).get("kwargs", {}).get("weights")
     if doc.get("feature", {}).get("name") == "cnn" and weights and not Path(weights).exists():
         raise ModelFileError(f"{path} uses CNN weights from {weights}, which is missing; restore that file or refit the model.")

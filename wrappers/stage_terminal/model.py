@@ -73,16 +73,7 @@ class StageTerminalModel(RewardModel):
         return self.meta.get("env_id")
 
     def env_kwargs(self) -> dict[str, Any]:
-        """Image size and camera of the training data; depth features also need a depth observation
-        (``obs_mode="pixels+state"`` with ``depth=True``). Pixels alone come from any obs mode."""
-        if not self.meta:
-            return {}
-        out: dict[str, Any] = {"width": int(self.meta["width"]), "height": int(self.meta["height"])}
-        if self.meta.get("camera"):
-            out["camera"] = self.meta["camera"]
-        if "depth" in self.obs_keys:
-            out.update(obs_mode="pixels+state", depth=True)
-        return out
+        return required_env_kwargs(self.meta, self.obs_keys)
 
     # ------------------------------------------------------------------ fitting
     def fit(self, dataset: Any, *, base_features: np.ndarray | None = None, feature_fitted: bool = False) -> StageTerminalModel:
@@ -161,8 +152,8 @@ class StageTerminalModel(RewardModel):
         shapes = {k: ((h, w, _CHANNELS[k][0]), _CHANNELS[k][1]) for k in self.obs_keys}
         return FrameHistory(self.history_len, shapes)
 
-    def _filter(self, **options: Any) -> StageFilter:
-        cfg = replace(self.config, **options) if options else self.config
+    def _filter(self, config: StageTerminalConfig | None = None) -> StageFilter:
+        cfg = config or self.config
         return StageFilter(max(self.num_stages, 1), cfg.smoothing, cfg.monotone, cfg.hysteresis)
 
     def init_state(self, batch: int = 1) -> RewardState:
@@ -289,7 +280,7 @@ class StageTerminalModel(RewardModel):
         """The reward of one episode's frames from their raw probabilities, with this model's options
         (or ``options`` overriding smoothing / monotone / hysteresis / weights)."""
         cfg = replace(self.config, **options) if options else self.config
-        filt = self._filter(**options)
+        filt = self._filter(cfg)
         state = filt.init_state(1)
         outs = []
         for t in range(len(p_stage)):
@@ -317,6 +308,19 @@ class StageTerminalModel(RewardModel):
         from stagegym.wrappers.stage_terminal.files import load_model
 
         return load_model(cls, path)
+
+
+def required_env_kwargs(meta: dict[str, Any], obs_keys: Sequence[str]) -> dict[str, Any]:
+    """Image size and camera of the training data; reading depth also needs a depth observation
+    (``obs_mode="pixels+state"`` with ``depth=True``). Pixels alone come from any obs mode."""
+    if not meta:
+        return {}
+    out: dict[str, Any] = {"width": int(meta["width"]), "height": int(meta["height"])}
+    if meta.get("camera"):
+        out["camera"] = meta["camera"]
+    if "depth" in obs_keys:
+        out.update(obs_mode="pixels+state", depth=True)
+    return out
 
 
 def rows_of(ds, positions: Sequence[int], rows: np.ndarray) -> np.ndarray:

@@ -10,7 +10,9 @@ import gymnasium as gym
 from stagegym.contracts import RewardPlugin
 from stagegym.wrappers.base import LearnedReward
 from stagegym.wrappers.stage_terminal.config import StageTerminalConfig
-from stagegym.wrappers.stage_terminal.model import StageTerminalModel
+from stagegym.wrappers.features import feature_class
+from stagegym.wrappers.stage_terminal.files import read_document
+from stagegym.wrappers.stage_terminal.model import StageTerminalModel, required_env_kwargs
 
 
 def _need_path(model_path: str | Path | None) -> Path:
@@ -41,9 +43,14 @@ def make_stage_terminal(env: gym.Env, model_path: str | Path | None = None, *, c
 
 
 def stage_terminal_env_kwargs(model_path: str | Path | None = None, **options: Any) -> dict[str, Any]:
-    """The env kwargs the model at ``model_path`` needs (image size, camera, depth)."""
-    options.pop("check_env_id", None)
-    return load_configured(model_path, **options).env_kwargs()
+    """The env kwargs the model at ``model_path`` needs (image size, camera, depth), from its
+    ``model.json`` alone: the bench asks for them per run, so the estimators are not loaded here."""
+    del options  # scoring options do not change what the model reads
+    doc = read_document(_need_path(model_path))
+    keys = set(feature_class(doc["feature"]["name"]).inputs)
+    if doc["config"].get("terminal") == "siamese":
+        keys.add("pixels")
+    return required_env_kwargs(doc["meta"], sorted(keys))
 
 
 plugin = RewardPlugin(
