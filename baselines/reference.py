@@ -7,6 +7,7 @@ run and the benchmark's own tests use them. Registered in the ``stagegym.agents`
 from __future__ import annotations
 
 from pathlib import Path
+
 import gymnasium as gym
 import numpy as np
 
@@ -31,12 +32,8 @@ class RandomPolicy:
         return None
 
 
-class RandomAgent(Agent):
-    """Uniform random actions in the action box: the floor every method must beat."""
-
-    name = "random"
-    cost = 0
-    doc = "uniform random actions (lower bound)"
+class _UntrainedAgent(Agent):
+    """An agent that learns nothing: ``learn`` only keeps the run's seed for its policies' generators."""
 
     def __init__(self) -> None:
         super().__init__()
@@ -46,6 +43,14 @@ class RandomAgent(Agent):
         del make_env, budget, log_dir
         self.seed = int(seed)
         self.stats = {"train_steps": 0.0}
+
+
+class RandomAgent(_UntrainedAgent):
+    """Uniform random actions in the action box: the floor every method must beat."""
+
+    name = "random"
+    cost = 0
+    doc = "uniform random actions (lower bound)"
 
     def policy(self, env: gym.Env) -> Policy:
         space = env.action_space
@@ -85,7 +90,7 @@ class ExpertPolicy:
         return expert.act(obs)
 
 
-class ExpertAgent(Agent):
+class ExpertAgent(_UntrainedAgent):
     """The env's scripted expert (optionally noisy or with a mistake mode): the ceiling of the table.
 
     It learns nothing; ``noise``/``mistake`` (agent_kwargs) give degraded experts for reward-quality
@@ -99,12 +104,6 @@ class ExpertAgent(Agent):
     def __init__(self, noise: float = 0.0, mistake: str | None = None) -> None:
         super().__init__()
         self.noise, self.mistake = float(noise), mistake
-        self.seed = 0
-
-    def learn(self, make_env: EnvFactory, *, budget: Budget, seed: int, log_dir: Path | None = None) -> None:
-        del make_env, budget, log_dir
-        self.seed = int(seed)
-        self.stats = {"train_steps": 0.0}
 
     def policy(self, env: gym.Env) -> Policy:
         if not callable(getattr(env.unwrapped, "expert", None)):
