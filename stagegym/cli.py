@@ -51,7 +51,7 @@ def play(
     expert: bool = typer.Option(False, "--expert", help="Drive the env with its scripted expert (default: random actions)."),
     mistake: str | None = typer.Option(None, help="Expert mistake mode (see the task's Expert class)."),
     noise: float = typer.Option(0.0, help="Std of Gaussian noise added to expert actions."),
-    seed: int = typer.Option(0, help="Episode seed."),
+    seed: int = typer.Option(0, min=0, help="Episode seed (a non-negative integer)."),
     video: Path | None = typer.Option(None, help="Write an MP4 of the presentation camera here."),
     size: int = typer.Option(256, help="Video frame size (pixels, square)."),
 ) -> None:
@@ -62,7 +62,11 @@ def play(
     env = gym.make(env_id, render_mode="rgb_array" if video else None, render_width=size, render_height=size)
     obs, info = env.reset(seed=seed)
     task = env.unwrapped.task
-    policy = env.unwrapped.expert(noise=noise, mistake=mistake) if expert else None
+    try:
+        policy = env.unwrapped.expert(noise=noise, mistake=mistake) if expert else None
+    except ValueError as exc:  # an unknown mistake mode or a bad noise: the message lists the choices
+        env.close()
+        raise typer.BadParameter(str(exc)) from None
     env.action_space.seed(seed)
     frames = [env.render()] if video else []
     console.print(f"[bold]{env_id}[/] seed={seed} driver={'expert' if expert else 'random'}"

@@ -91,6 +91,10 @@ class StageEnv(gym.Env, EzPickle, ABC):
         ``stage`` (int, stages done in order), ``stages_done`` (bool array),
         ``stage_completed`` (index completed on this step or -1), ``is_success`` (bool),
         ``sim_unstable`` (bool).
+
+    Diverging physics (a MuJoCo divergence warning, a non-finite state, or an observation that is not
+    finite) ends the episode: ``truncated=True``, ``info["sim_unstable"]=True``, and the observation
+    returned is still finite and inside :attr:`observation_space` (see :meth:`_safe_obs`).
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 20}
@@ -268,6 +272,10 @@ class StageEnv(gym.Env, EzPickle, ABC):
         completed, unstable, terminated = self.simulate(action)
         reward = env_reward(self.reward_type, completed, previous, self._potential)
         obs = self._get_obs()
+        if unstable or not self._obs_finite(obs):
+            # a state that yields NaN/inf (or float32 overflow) cannot be continued from either
+            unstable, self._needs_reset = True, True
+            obs = self._safe_obs(obs)
         return obs, reward, terminated, unstable, self._info(completed, unstable=unstable)
 
     def simulate(self, action: np.ndarray, *, check: bool = False) -> SimStep:
@@ -506,7 +514,31 @@ class StageEnv(gym.Env, EzPickle, ABC):
         count = self._divergence_count()
         diverged = count > self._divergence_seen
         self._divergence_seen = count
-        return diverged or not math.isfinite(float(self.data.qpos.sum()) + float(self.data.qvel.sum()))
+        d = self.data
+        return diverged or not math.isfinite(float(d.qpos.sum()) + float(d.qvel.sum()) + float(d.mocap_pos.sum()))
+
+    @staticmethod
+    def _obs_finite(obs: Any) -> bool:
+        """Whether every float array of an observation is finite (uint8 pixels always are)."""
+        parts = obs.values() if isinstance(obs, dict) else (obs,)
+        return all(p.dtype.kind != "f" or bool(np.isfinite(p).all()) for p in parts)
+
+    def _safe_obs(self, obs: Any) -> Any:
+        """The observation of a diverged step made finite and put inside the observation space: NaN and
+        inf become 0 in the state and the far plane in depth. The episode ends on this step, so the
+        observation carries no information; it only has to be safe to store and to feed a network."""
+
+        def fix(arr: np.ndarray, space: spaces.Box, fill: float) -> np.ndarray:
+            if arr.dtype.kind != "f":
+                return arr
+            out = np.nan_to_num(arr, nan=fill, posinf=fill, neginf=fill)
+            return np.clip(out, space.low, space.high).astype(space.dtype)
+
+        space = self.observation_space
+        if isinstance(obs, dict):
+            fills = {"state": 0.0, "depth": self.max_depth}
+            return {k: fix(v, space[k], fills.get(k, 0.0)) for k, v in obs.items()}
+        return fix(obs, space, 0.0)
 
     def _get_obs(self):
         if self.obs_mode == "state":

@@ -9,6 +9,7 @@ demonstrations); they never change it.
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -65,10 +66,15 @@ class ScriptedExpert(ABC):
             )
         if mistake is not None and mistake not in self.MISTAKES:
             raise ValueError(f"{env.task.env_id}: unknown mistake {mistake!r}; choose from {sorted(self.MISTAKES)} or None.")
-        if noise < 0:
-            raise ValueError(f"noise must be >= 0, got {noise}")
+        try:
+            std = float(noise)
+        except (TypeError, ValueError):
+            std = math.nan
+        # NaN passes a `noise < 0` test, and NaN noise turns every action into a saturated one
+        if not math.isfinite(std) or std < 0:
+            raise ValueError(f"{env.task.env_id}: expert noise must be a finite number >= 0 (an action std); got {noise!r}.")
         self.env = env
-        self.noise = float(noise)
+        self.noise = std
         self.mistake = mistake
         if seed is None:
             seed = int(env.np_random.integers(2**31))
