@@ -29,7 +29,7 @@ class TCNAgent(Agent):
 
     ``iters`` sets the embedding's optimiser steps (``reward`` its other settings); ``ppo_kwargs`` go to
     SB3's PPO. After :meth:`learn`, :attr:`reward_model` is the fitted model; with a ``log_dir`` it is
-    also saved there as ``tcn_reward.safetensors``, a file ``--reward tcn`` loads.
+    also saved there as ``tcn_reward.zip``, a file ``--reward tcn`` loads.
     """
 
     name = "tcn"
@@ -55,7 +55,7 @@ class TCNAgent(Agent):
         self.reward_model = model
         if log_dir is not None:
             Path(log_dir).mkdir(parents=True, exist_ok=True)
-            model.save(Path(log_dir) / "tcn_reward.safetensors")
+            model.save(Path(log_dir) / "tcn_reward.zip")
 
         def tcn_env() -> gym.Env:
             return LearnedReward(make_env(), model)

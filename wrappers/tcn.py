@@ -11,14 +11,17 @@ The step count ``t`` is the reward state (``{"t": (B,) int64}``): :meth:`TCNRewa
 and returns ``t + 1``, so a planner scoring candidates from copies of the live state sees the same
 time index the live episode does, and nothing in the model changes while it scores.
 
-Files are one safetensors file: the encoder's weights and the reference as tensors, the settings and
-what the model was fitted on as JSON metadata; loading runs no code from the file and checks every field.
+Files are one zip, read by the shared model-file reader (:mod:`stagegym.wrappers.model_file`):
+``model.json`` (settings, horizon, what the model was fitted on) and ``arrays.safetensors`` (the
+encoder's weights and the reference). Loading runs no code from the file, caps every member's size
+and checks every field's type and every array's shape against the settings.
 """
 
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass, fields
+import zipfile
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -28,11 +31,12 @@ import numpy as np
 from stagegym.contracts import RewardModel, RewardOutput, RewardPlugin, RewardState
 from stagegym.wrappers.base import LearnedReward
 from stagegym.wrappers.features.tcn import TCNFeature
+from stagegym.wrappers.model_file import FittedOn, ModelFileError, from_json, read_model_zip
 
 FILE_FORMAT = "stagegym-tcn-reward"
-FILE_VERSION = 1
-#: files larger than this are refused before parsing (a fitted model is well under 1 MB)
-MAX_FILE_BYTES = 64 * 2**20
+#: 2: a zip of model.json + arrays.safetensors (1 was a bare safetensors file with JSON metadata)
+FILE_VERSION = 2
+REFIT = "fit a new one with `stagegym rewards fit tcn --data DEMOS.h5 --out tcn.zip`"
 
 
 @dataclass
@@ -87,8 +91,6 @@ class TCNRewardModel(RewardModel):
 
     name: ClassVar[str] = "tcn"
     obs_keys = ("pixels",)
-    #: what a model file's metadata records about the data the model was fitted on
-    FITTED_ON: ClassVar[tuple[str, ...]] = ("env_id", "width", "height", "camera")
 
     def __init__(self, config: TCNRewardConfig | None = None) -> None:
         self.config = config if config is not None else TCNRewardConfig()
@@ -96,16 +98,16 @@ class TCNRewardModel(RewardModel):
         self.feature = self.config.feature()
         self.reference: np.ndarray | None = None
         self.horizon = 0
-        self.fitted_on: dict[str, Any] = {}
+        self.fitted_on: FittedOn | None = None
 
     # ------------------------------------------------------------------ contract
     @property
     def env_id(self) -> str | None:
-        return self.fitted_on.get("env_id")
+        return self.fitted_on.env_id if self.fitted_on is not None else None
 
     def env_kwargs(self) -> dict[str, Any]:
         """The image size and camera of the demonstrations: the reference was embedded from those frames."""
-        return {k: self.fitted_on[k] for k in ("width", "height", "camera") if k in self.fitted_on}
+        return self.fitted_on.image_kwargs() if self.fitted_on is not None else {}
 
     def init_state(self, batch: int = 1) -> RewardState:
         return {"t": np.zeros(int(batch), dtype=np.int64)}
@@ -155,7 +157,8 @@ class TCNRewardModel(RewardModel):
         ).astype(np.float32)
         self.horizon = max(int(round(np.mean([ep.num_steps for ep in experts]))), 1)
         meta = dataset.meta
-        self.fitted_on = {"env_id": meta.env_id, "width": int(meta.width), "height": int(meta.height), "camera": meta.camera}
+        self.fitted_on = FittedOn(meta.env_id, int(meta.width), int(meta.height), meta.camera)
+        self.fitted_on.camera = self.fitted_on.image_kwargs().get("camera")  # the name, never "the default"
         return self
 
     @property
@@ -170,95 +173,77 @@ class TCNRewardModel(RewardModel):
 
     # ------------------------------------------------------------------ files
     def save(self, path: str | Path) -> None:
-        from safetensors.numpy import save_file
+        """Write one zip: ``model.json`` and ``arrays.safetensors`` (see the module docstring)."""
+        from safetensors.numpy import save as st_save
 
         reference = self._fitted()
-        meta = {
-            "format": FILE_FORMAT,
-            "version": FILE_VERSION,
-            "config": asdict(self.config),
-            "horizon": self.horizon,
-            "fitted_on": self.fitted_on,
-        }
+        doc = TCNDocument(FILE_FORMAT, FILE_VERSION, self.config, self.horizon, self.fitted_on)
         arrays = {**self.feature.arrays(), "reference": reference}
-        save_file({k: np.ascontiguousarray(v) for k, v in arrays.items()}, str(path), metadata={FILE_FORMAT: json.dumps(meta)})
+        blob = st_save({k: np.ascontiguousarray(v) for k, v in arrays.items()})
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED) as z:
+            z.writestr("model.json", json.dumps(asdict(doc), indent=1))
+            z.writestr("arrays.safetensors", blob)
 
     @classmethod
     def load(cls, path: str | Path) -> TCNRewardModel:
-        """Read a file written by :meth:`save`; a missing, foreign or damaged file raises with what to do."""
-        meta, arrays = _read(Path(path))
-        return cls._from_file(Path(path), meta, arrays)
+        """Read a file written by :meth:`save`; a missing, foreign, oversized or damaged file, a field of
+        the wrong type or an array of the wrong shape is a ModelFileError saying what to do."""
+        from safetensors.numpy import load as st_load
 
-    @classmethod
-    def _from_file(cls, path: Path, meta: dict[str, Any], arrays: dict[str, np.ndarray]) -> TCNRewardModel:
-        refit = "fit a new one with `stagegym rewards fit tcn --data DEMOS.h5 --out MODEL`"
+        path = Path(path)
+        doc = read_document(path)
+        raw = _read(path, ("arrays.safetensors",)).members["arrays.safetensors"]
         try:
-            raw = dict(meta["config"])
-            known = {f.name for f in fields(TCNRewardConfig)}
-            if set(raw) != known:
-                raise ValueError(f"config keys {sorted(raw)} are not {sorted(known)}")
-            model = cls(TCNRewardConfig(**raw))
-            horizon = meta["horizon"]
-            if not isinstance(horizon, int) or isinstance(horizon, bool) or horizon < 1:
-                raise ValueError(f"horizon must be a positive int, got {horizon!r}")
-            fitted_on = dict(meta["fitted_on"])
-            if set(fitted_on) != set(cls.FITTED_ON) or not isinstance(fitted_on["env_id"], str) or not isinstance(fitted_on["camera"], str):
-                raise ValueError(f"fitted_on must give env_id and camera (str), width and height; got {fitted_on!r}")
-            for key in ("width", "height"):
-                if not isinstance(fitted_on[key], int) or isinstance(fitted_on[key], bool) or fitted_on[key] < 1:
-                    raise ValueError(f"fitted_on[{key!r}] must be a positive int, got {fitted_on[key]!r}")
-            reference = np.asarray(arrays.pop("reference"))
-            cfg = model.config
-            if reference.shape != (cfg.bins, cfg.dim) or reference.dtype != np.float32 or not np.isfinite(reference).all():
-                raise ValueError(f"reference must be finite float32 of shape ({cfg.bins}, {cfg.dim}), got {reference.dtype} {reference.shape}")
-            # the encoder's state dict, loaded strictly (a missing, extra or misshapen tensor is an error)
-            if not arrays or any(not k.startswith("net.") for k in arrays):
-                raise ValueError(f"expected the encoder's 'net.*' tensors besides the reference, got {sorted(arrays)}")
-            if not all(np.isfinite(v).all() for v in arrays.values()):
-                raise ValueError("the encoder weights are not all finite")
+            arrays = st_load(raw)
+        except Exception as exc:  # noqa: BLE001 - safetensors errors of a damaged member
+            raise ModelFileError(f"{path}: arrays.safetensors is damaged ({type(exc).__name__}: {exc}); {REFIT}.") from exc
+        cfg = doc.config
+        model = cls(cfg)
+        reference = np.asarray(arrays.pop("reference", np.zeros(0)))
+        if reference.shape != (cfg.bins, cfg.dim) or reference.dtype != np.float32 or not np.isfinite(reference).all():
+            raise ModelFileError(
+                f"{path}: the reference must be finite float32 of shape (bins, dim) = ({cfg.bins}, {cfg.dim}) as model.json says, "
+                f"got {reference.dtype} {reference.shape}; {REFIT}."
+            )
+        # the encoder's state dict, loaded strictly (a missing, extra or misshapen tensor is an error)
+        if not arrays or any(not k.startswith("net.") for k in arrays):
+            raise ModelFileError(f"{path}: expected the encoder's 'net.*' tensors besides the reference, got {sorted(arrays)}; {REFIT}.")
+        if not all(np.isfinite(v).all() for v in arrays.values()):
+            raise ModelFileError(f"{path}: the encoder weights are not all finite; {REFIT}.")
+        try:
             model.feature.load_arrays(arrays)
-        except (KeyError, TypeError, ValueError) as exc:
-            raise ValueError(f"{path}: damaged stagegym tcn reward file ({type(exc).__name__}: {exc}); {refit}.") from exc
-        model.reference, model.horizon, model.fitted_on = reference, horizon, fitted_on
+        except (KeyError, TypeError, ValueError, RuntimeError) as exc:  # torch: RuntimeError for a misshapen tensor
+            raise ModelFileError(f"{path}: the encoder weights do not fit the settings in model.json ({type(exc).__name__}: {exc}); {REFIT}.") from exc
+        model.reference, model.horizon, model.fitted_on = reference, doc.horizon, doc.fitted_on
         return model
 
 
-def _read_meta(path: Path) -> dict[str, Any]:
-    """The JSON metadata of a tcn reward file (format tag and version checked), without its tensors."""
-    from safetensors import SafetensorError, safe_open
+@dataclass
+class TCNDocument:
+    """``model.json`` of a tcn reward file, checked field by field on load (:func:`~stagegym.wrappers.model_file.from_json`)."""
 
-    if not path.exists():
-        raise FileNotFoundError(f"no tcn reward model at {path}; fit one with `stagegym rewards fit tcn --data DEMOS.h5 --out {path}`.")
-    if path.stat().st_size > MAX_FILE_BYTES:
-        raise ValueError(f"{path} is {path.stat().st_size} bytes, more than a tcn reward file can be ({MAX_FILE_BYTES}); it is another file.")
-    try:
-        with safe_open(str(path), framework="numpy") as f:
-            raw = (f.metadata() or {}).get(FILE_FORMAT)
-    except (SafetensorError, OSError, ValueError) as exc:
-        raise ValueError(f"{path}: not a readable stagegym tcn reward file ({exc}); it may be truncated or another format.") from exc
-    if raw is None:
-        raise ValueError(f"{path}: not a stagegym tcn reward file (no {FILE_FORMAT!r} metadata); was it written by TCNRewardModel.save?")
-    try:
-        meta = json.loads(raw)
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"{path}: damaged stagegym tcn reward file (metadata is not JSON: {exc}).") from exc
-    if not isinstance(meta, dict) or meta.get("format") != FILE_FORMAT:
-        raise ValueError(f"{path}: not a stagegym tcn reward file (format tag {meta.get('format') if isinstance(meta, dict) else meta!r}).")
-    if meta.get("version") != FILE_VERSION:
-        raise ValueError(f"{path}: tcn reward file version {meta.get('version')!r}; this stagegym reads version {FILE_VERSION}.")
-    return meta
+    format: str
+    version: int
+    config: TCNRewardConfig
+    horizon: int
+    fitted_on: FittedOn
+
+    def __post_init__(self) -> None:
+        if self.horizon < 1:
+            raise ValueError(f"horizon must be a positive int (steps of a demonstration), got {self.horizon}")
+        self.config.validate()
 
 
-def _read(path: Path) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
-    from safetensors import SafetensorError
-    from safetensors.numpy import load_file
+def _read(path: Path, members: tuple[str, ...]):
+    return read_model_zip(path, fmt=FILE_FORMAT, version=FILE_VERSION, required=("arrays.safetensors",), read=members, refit=REFIT)
 
-    meta = _read_meta(path)
-    try:
-        arrays = load_file(str(path))
-    except (SafetensorError, OSError, ValueError) as exc:
-        raise ValueError(f"{path}: damaged stagegym tcn reward file ({exc}).") from exc
-    return meta, arrays
+
+def read_document(path: str | Path) -> TCNDocument:
+    """The checked ``model.json`` of the tcn reward file at ``path``, without decompressing its tensors."""
+    path = Path(path)
+    return from_json(TCNDocument, _read(path, ()).document, f"{path}: model.json")
 
 
 def make_tcn_reward(env: gym.Env, model_path: str | Path | None = None, **options: Any) -> gym.Env:
@@ -266,7 +251,7 @@ def make_tcn_reward(env: gym.Env, model_path: str | Path | None = None, **option
     if model_path is None:
         raise ValueError(
             "the tcn reward needs model_path=PATH of a fitted model; make one with `stagegym demos collect ENV --out demos.h5` "
-            "then `stagegym rewards fit tcn --data demos.h5 --out tcn.safetensors`."
+            "then `stagegym rewards fit tcn --data demos.h5 --out tcn.zip`."
         )
     check = bool(options.pop("check_env_id", True))
     if options:
@@ -275,12 +260,11 @@ def make_tcn_reward(env: gym.Env, model_path: str | Path | None = None, **option
 
 
 def tcn_env_kwargs(model_path: str | Path | None = None, **options: Any) -> dict[str, Any]:
-    """The env kwargs of the model at ``model_path`` (image size and camera), read from its metadata only."""
+    """The env kwargs of the model at ``model_path`` (image size and camera), read from its ``model.json`` only."""
     del options
     if model_path is None:
         return {}
-    fitted_on = _read_meta(Path(model_path)).get("fitted_on", {})
-    return {k: fitted_on[k] for k in ("width", "height", "camera") if k in fitted_on}
+    return read_document(model_path).fitted_on.image_kwargs()
 
 
 plugin = RewardPlugin(

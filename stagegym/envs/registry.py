@@ -28,6 +28,24 @@ def resolve_env_id(name: str) -> str:
     raise ValueError(f"unknown env {name!r}; known: {', '.join(ids)} (short names like 'PushBall' work too; see `stagegym envs`).")
 
 
+def default_camera(env_id: str) -> str | None:
+    """The observation camera ``gym.make(env_id)`` uses when none is given (its task's first camera),
+    or None for an id that is not registered here or not a stagegym task. Nothing is imported that
+    the Gymnasium registry does not already name."""
+    try:
+        spec = gym.spec(env_id)
+    except gym.error.Error:
+        return None
+    entry = spec.entry_point
+    try:
+        cls = gym.envs.registration.load_env_creator(entry) if isinstance(entry, str) else entry
+    except (ImportError, AttributeError, ValueError):
+        return None
+    task = getattr(cls, "task", None)
+    cameras = getattr(task, "cameras", None)
+    return str(cameras[0]) if cameras else None
+
+
 def register_env(env_class: type, name: str | None = None) -> str:
     """Register a StageEnv class as ``stagegym/<name>-v0`` (default: its task's name); returns the id."""
     env_id = f"stagegym/{name or env_class.task.name}-v0"

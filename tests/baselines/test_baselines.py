@@ -163,7 +163,7 @@ def test_tcn_agent_trains_ppo_on_the_tcn_plugin(tmp_path):
     agent.learn(PUSH, budget=Budget(env_steps=64), seed=0, log_dir=tmp_path)
     assert agent.stats["train_steps"] == 64 and np.isfinite(agent.stats["tcn_final_loss"])
     # the saved model is the plugin's file and scores like the agent's own model
-    loaded = TCNRewardModel.load(tmp_path / "tcn_reward.safetensors")
+    loaded = TCNRewardModel.load(tmp_path / "tcn_reward.zip")
     frames = np.zeros((2, 64, 64, 3), np.uint8)
     state = {"t": np.array([0, 30])}
     assert np.array_equal(loaded.score({"pixels": frames}, state)[0].reward, agent.reward_model.score({"pixels": frames}, state)[0].reward)

@@ -3,19 +3,22 @@
 from __future__ import annotations
 
 import json
+import zipfile
 from functools import partial
 
 import gymnasium as gym
 import numpy as np
 import pytest
 import torch
-from safetensors.numpy import load_file, save_file
+from safetensors.numpy import load as st_load
+from safetensors.numpy import save as st_save
 
 import stagegym  # noqa: F401
 from stagegym.contracts import copy_state, states_equal, tile_state
 from stagegym.data import record_rollouts
 from stagegym.wrappers.base import LearnedReward, load_reward_plugin, make_reward
 from stagegym.wrappers.features.tcn import sample_triplets
+from stagegym.wrappers.model_file import ModelFileError
 from stagegym.wrappers.tcn import FILE_FORMAT, TCNRewardConfig, TCNRewardModel, plugin
 
 torch.set_num_threads(1)
@@ -35,7 +38,7 @@ def model(demos):
 
 @pytest.fixture(scope="module")
 def saved(model, tmp_path_factory):
-    path = tmp_path_factory.mktemp("tcn") / "tcn.safetensors"
+    path = tmp_path_factory.mktemp("tcn") / "tcn.zip"
     model.save(path)
     return path
 
@@ -97,52 +100,54 @@ def test_save_load_round_trip_gives_identical_scores(model, saved, held_out):
     loaded = TCNRewardModel.load(saved)
     assert loaded.config == model.config and loaded.horizon == model.horizon and loaded.fitted_on == model.fitted_on
     np.testing.assert_array_equal(_score_episode(loaded, held_out.pixels), _score_episode(model, held_out.pixels))
-    meta = json.loads(_metadata(saved)[FILE_FORMAT])
-    assert meta["format"] == FILE_FORMAT and meta["fitted_on"]["env_id"] == ENV
+    doc, _ = _members(saved)
+    assert doc["format"] == FILE_FORMAT and doc["fitted_on"]["env_id"] == ENV
 
 
-def _metadata(path) -> dict[str, str]:
-    from safetensors import safe_open
-
-    with safe_open(str(path), framework="numpy") as f:
-        return f.metadata()
+def _members(path) -> tuple[dict, dict[str, np.ndarray]]:
+    with zipfile.ZipFile(path) as z:
+        return json.loads(z.read("model.json")), st_load(z.read("arrays.safetensors"))
 
 
 def test_wrong_or_corrupt_files_give_clear_errors(saved, tmp_path):
     with pytest.raises(FileNotFoundError, match="stagegym rewards fit tcn"):
-        TCNRewardModel.load(tmp_path / "missing.safetensors")
+        TCNRewardModel.load(tmp_path / "missing.zip")
     data = saved.read_bytes()
-    truncated = tmp_path / "truncated.safetensors"
+    truncated = tmp_path / "truncated.zip"
     truncated.write_bytes(data[: len(data) // 2])
-    garbage = tmp_path / "garbage.safetensors"
+    garbage = tmp_path / "garbage.zip"
     garbage.write_bytes(np.random.default_rng(0).bytes(4096))
     for path in (truncated, garbage):
-        with pytest.raises(ValueError, match="not a readable stagegym tcn reward file"):
+        with pytest.raises(ModelFileError, match="not a stagegym-tcn-reward file"):
             TCNRewardModel.load(path)
-    foreign = tmp_path / "foreign.safetensors"
-    save_file({"w": np.zeros(3, np.float32)}, str(foreign))
-    with pytest.raises(ValueError, match="not a stagegym tcn reward file"):
+    foreign = tmp_path / "foreign.zip"
+    with zipfile.ZipFile(foreign, "w") as z:
+        z.writestr("model.json", json.dumps({"format": "something-else", "version": 1}))
+        z.writestr("arrays.safetensors", b"")
+    with pytest.raises(ModelFileError, match="not 'stagegym-tcn-reward'"):
         TCNRewardModel.load(foreign)
 
-    arrays, meta = load_file(str(saved)), json.loads(_metadata(saved)[FILE_FORMAT])
+    doc, arrays = _members(saved)
 
     def rewrite(name: str, arrays=arrays, **changes) -> object:
-        path = tmp_path / f"{name}.safetensors"
-        save_file(arrays, str(path), metadata={FILE_FORMAT: json.dumps({**meta, **changes})})
+        path = tmp_path / f"{name}.zip"
+        with zipfile.ZipFile(path, "w") as z:
+            z.writestr("model.json", json.dumps({**doc, **changes}))
+            z.writestr("arrays.safetensors", st_save(arrays))
         return path
 
-    with pytest.raises(ValueError, match="version 99"):
+    with pytest.raises(ModelFileError, match="version 99"):
         TCNRewardModel.load(rewrite("future", version=99))
-    with pytest.raises(ValueError, match="damaged stagegym tcn reward file.*horizon"):
+    with pytest.raises(ModelFileError, match="horizon must be a positive int"):
         TCNRewardModel.load(rewrite("horizon", horizon=-3))
-    with pytest.raises(ValueError, match="damaged stagegym tcn reward file.*config keys"):
-        TCNRewardModel.load(rewrite("config", config={**meta["config"], "evil": 1}))
-    with pytest.raises(ValueError, match="damaged stagegym tcn reward file.*bins"):
-        TCNRewardModel.load(rewrite("bins", config={**meta["config"], "bins": 1}))
-    with pytest.raises(ValueError, match="damaged stagegym tcn reward file.*reference"):
+    with pytest.raises(ModelFileError, match=r"model.json.config has unknown fields \['evil'\]"):
+        TCNRewardModel.load(rewrite("config", config={**doc["config"], "evil": 1}))
+    with pytest.raises(ModelFileError, match="bins"):
+        TCNRewardModel.load(rewrite("bins", config={**doc["config"], "bins": 1}))
+    with pytest.raises(ModelFileError, match="reference must be finite float32 of shape"):
         TCNRewardModel.load(rewrite("reference", arrays={**arrays, "reference": arrays["reference"][:10]}))
     bad_weights = {k: (v[..., :1] if k.endswith("0.weight") else v) for k, v in arrays.items()}
-    with pytest.raises(ValueError, match="damaged stagegym tcn reward file"):
+    with pytest.raises(ModelFileError, match="encoder weights do not fit"):
         TCNRewardModel.load(rewrite("weights", arrays=bad_weights))
 
 

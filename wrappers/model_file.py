@@ -1,0 +1,323 @@
+"""Reading reward model files: they come from strangers, so every byte is checked before it is used.
+
+Every learned reward of stagegym saves one zip: ``model.json`` (a format tag, a version, settings and
+what the model was fitted on) plus binary members (safetensors arrays, skops estimators). This module
+is the one reader of such files, shared by every plugin:
+
+* :func:`read_model_zip` opens a *regular file* only (a FIFO or ``/dev/zero`` would be read forever),
+  refuses member names it was not told to expect, and caps each member's and the total uncompressed
+  size twice: from the zip's directory before anything is read, and by a bounded read that stops one
+  byte past the cap, so a header that lies about a size cannot get more through. ``model.json`` is
+  strict JSON (``NaN`` and ``Infinity`` are refused) and its format tag and version are checked.
+* :func:`check_zip_bytes` applies the same caps to a zip held in memory (a skops estimator is one).
+* :func:`from_json` builds a dataclass from a JSON object, checking every field against its type
+  annotation (``int | None``, ``list[str]``, nested dataclasses, ...), so a wrong type is a
+  :class:`ModelFileError` naming the field, not an ``AttributeError`` deep inside loading.
+* :class:`FittedOn` is what every model records about its demonstrations: env id, image size and the
+  camera, the env kwargs a model depends on and :meth:`~stagegym.wrappers.base.LearnedReward.check_env`
+  compares against the env it is asked to score.
+
+Nothing here imports code named by a file: plugins check names against registered entry points.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import json
+import math
+import types
+import typing
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, TypeVar
+
+MiB = 2**20
+
+T = TypeVar("T")
+
+
+class ModelFileError(ValueError):
+    """A reward model file that is corrupt, oversized, of another kind, or holds a field of the wrong type."""
+
+
+@dataclass(frozen=True)
+class ZipLimits:
+    """Caps on what a model file may make stagegym read. A fitted model is far below them (the largest
+    models, KNN over unselected HOG features of a large dataset, hold ~150 MB of training rows); a
+    file above them is refused before it is decompressed.
+
+    Attributes:
+        json_bytes: ``model.json`` (settings and metadata only).
+        member_bytes: any other member, uncompressed.
+        total_bytes: all members together, uncompressed (nested zips included).
+        members: entries of a nested zip (a skops estimator stores one array per entry).
+    """
+
+    json_bytes: int = 4 * MiB
+    member_bytes: int = 512 * MiB
+    total_bytes: int = 1024 * MiB
+    members: int = 100_000
+
+
+LIMITS = ZipLimits()
+
+
+def _refuse_constant(name: str) -> float:
+    raise ValueError(f"{name} is not JSON (a model file holds finite numbers only)")
+
+
+def parse_json(raw: bytes, where: str) -> dict[str, Any]:
+    """A JSON object from ``raw`` (strict: no NaN/Infinity, UTF-8), or a ModelFileError saying what is wrong."""
+    try:
+        doc = json.loads(raw.decode("utf-8"), parse_constant=_refuse_constant)
+    except (UnicodeDecodeError, ValueError) as exc:
+        raise ModelFileError(f"{where} is not valid JSON ({exc}).") from exc
+    if not isinstance(doc, dict):
+        raise ModelFileError(f"{where} must hold a JSON object, not a {type(doc).__name__}.")
+    return doc
+
+
+def _check_directory(infos: list[zipfile.ZipInfo], where: str, limits: ZipLimits, caps: dict[str, int]) -> None:
+    """Refuse duplicate names and sizes over the caps, from the zip's directory alone."""
+    names = [i.filename for i in infos]
+    if len(set(names)) != len(names):
+        raise ModelFileError(f"{where} names a member twice; it was not written by stagegym.")
+    total = 0
+    for info in infos:
+        cap = caps.get(info.filename, limits.member_bytes)
+        if info.file_size > cap:
+            raise ModelFileError(f"{where}: member {info.filename} is {info.file_size} bytes uncompressed, over the cap of {cap}; refusing to read it.")
+        total += info.file_size
+    if total > limits.total_bytes:
+        raise ModelFileError(f"{where} unpacks to {total} bytes, over the cap of {limits.total_bytes}; refusing to read it.")
+
+
+def _bounded_read(z: zipfile.ZipFile, info: zipfile.ZipInfo, cap: int, where: str) -> bytes:
+    """The member's bytes, reading at most ``cap + 1`` of them whatever its header claims."""
+    with z.open(info) as fh:
+        data = fh.read(cap + 1)
+    if len(data) > cap or len(data) != info.file_size:
+        raise ModelFileError(
+            f"{where}: member {info.filename} holds more or fewer bytes than its header says ({info.file_size}); the file is forged or damaged."
+        )
+    return data
+
+
+def _damaged(where: str, exc: Exception, refit: str) -> ModelFileError:
+    return ModelFileError(f"{where} is damaged or not a model file ({type(exc).__name__}: {exc}); {refit}.")
+
+
+@dataclass
+class ModelZip:
+    """What :func:`read_model_zip` returns: the checked ``model.json`` and the raw bytes of the other members."""
+
+    document: dict[str, Any]
+    members: dict[str, bytes]
+
+
+def read_model_zip(
+    path: str | Path,
+    *,
+    fmt: str,
+    version: int,
+    required: tuple[str, ...],
+    optional: tuple[str, ...] = (),
+    read: tuple[str, ...] | None = None,
+    refit: str,
+    limits: ZipLimits = LIMITS,
+) -> ModelZip:
+    """Open the model file at ``path`` (see the module docstring) and check it holds a ``fmt`` model.
+
+    ``required`` and ``optional`` are every member name the file may have besides ``model.json``;
+    ``read`` the ones to return (default: all present), so a caller that needs only the metadata does
+    not decompress the arrays. ``version`` is the newest model version this stagegym reads. ``refit``
+    says how to make a good file (the end of every error message).
+    """
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"no reward model at {path}; {refit}.")
+    if not path.is_file():
+        raise ModelFileError(f"{path} is not a regular file (a directory, device or pipe); a model file is a zip on disk.")
+    where = str(path)
+    allowed = {"model.json", *required, *optional}
+    try:
+        with zipfile.ZipFile(path) as z:
+            infos = z.infolist()
+            names = {i.filename for i in infos}
+            unknown = sorted(names - allowed)
+            if unknown:
+                raise ModelFileError(f"{where} has members {unknown} that a {fmt} file never holds; {refit}.")
+            missing = sorted({"model.json", *required} - names)
+            if missing:
+                raise ModelFileError(f"{where} is a zip but not a {fmt} file (missing {missing}); {refit}.")
+            _check_directory(infos, where, limits, {"model.json": limits.json_bytes})
+            by_name = {i.filename: i for i in infos}
+            raw_doc = _bounded_read(z, by_name["model.json"], limits.json_bytes, where)
+            wanted = sorted(names - {"model.json"}) if read is None else [m for m in read if m in names]
+            members = {m: _bounded_read(z, by_name[m], limits.member_bytes, where) for m in wanted}
+    except ModelFileError:
+        raise
+    except zipfile.BadZipFile as exc:
+        raise ModelFileError(f"{where} is not a {fmt} file (not a zip: corrupt, truncated or another format); {refit}.") from exc
+    except Exception as exc:  # noqa: BLE001 - zlib errors, unsupported compression or encryption of a forged file
+        raise _damaged(where, exc, refit) from exc
+    doc = parse_json(raw_doc, f"{where}: model.json")
+    found = doc.get("format")
+    if found != fmt:
+        raise ModelFileError(f"{where} holds a {found!r} model, not {fmt!r}; {refit}.")
+    found_version = doc.get("version")
+    if not isinstance(found_version, int) or isinstance(found_version, bool) or found_version < 1:
+        raise ModelFileError(f"{where}: model.json field 'version' must be a positive int, got {found_version!r}; {refit}.")
+    if found_version > version:
+        raise ModelFileError(f"{where} was written by a newer stagegym (model version {found_version}, this one reads {version}); upgrade stagegym.")
+    return ModelZip(doc, members)
+
+
+def check_zip_bytes(data: bytes, where: str, limits: ZipLimits = LIMITS) -> None:
+    """Refuse a zip held in memory (a skops estimator) whose entries unpack past ``limits``, before a
+    library that trusts its headers reads it."""
+    try:
+        with zipfile.ZipFile(io.BytesIO(data)) as z:
+            infos = z.infolist()
+    except zipfile.BadZipFile as exc:
+        raise ModelFileError(f"{where} is not a zip (corrupt or truncated).") from exc
+    if len(infos) > limits.members:
+        raise ModelFileError(f"{where} has {len(infos)} entries, over the cap of {limits.members}.")
+    _check_directory(infos, where, limits, {})
+
+
+# ---------------------------------------------------------------------------------------------- schema
+def _type_name(hint: Any) -> str:
+    if hint is type(None):
+        return "null"
+    if isinstance(hint, type) and not typing.get_args(hint):
+        return {"int": "an int", "float": "a number", "str": "a string", "bool": "true/false", "dict": "an object", "list": "a list"}.get(
+            hint.__name__, hint.__name__
+        )
+    return str(hint).replace("typing.", "")
+
+
+def check_value(value: Any, hint: Any, where: str) -> Any:
+    """``value`` (parsed JSON) checked against the type ``hint``; returns it with lists turned into the
+    tuples and objects into the dataclasses the hint names. ModelFileError names ``where`` otherwise."""
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if hint is Any:
+        return value
+    if origin in (typing.Union, types.UnionType):
+        for option in args:
+            try:
+                return check_value(value, option, where)
+            except ModelFileError:
+                continue
+        raise ModelFileError(f"{where} must be {' or '.join(_type_name(a) for a in args)}, got {value!r:.80}.")
+    if origin is typing.Literal:
+        if value not in args:
+            raise ModelFileError(f"{where} must be one of {list(args)}, got {value!r:.80}.")
+        return value
+    if dataclasses.is_dataclass(hint):
+        return from_json(hint, value, where)
+    if hint is type(None):
+        if value is not None:
+            raise ModelFileError(f"{where} must be null, got {value!r:.80}.")
+        return None
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ModelFileError(f"{where} must be true or false, got {value!r:.80}.")
+        return value
+    if hint is int:
+        if not isinstance(value, int) or isinstance(value, bool):
+            raise ModelFileError(f"{where} must be an int, got {value!r:.80}.")
+        return value
+    if hint is float:
+        if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
+            raise ModelFileError(f"{where} must be a finite number, got {value!r:.80}.")
+        return float(value)
+    if hint is str:
+        if not isinstance(value, str):
+            raise ModelFileError(f"{where} must be a string, got {value!r:.80}.")
+        return value
+    if origin in (list, tuple):
+        if not isinstance(value, list):
+            raise ModelFileError(f"{where} must be a list, got {value!r:.80}.")
+        if origin is tuple and args and args[-1] is not Ellipsis:
+            if len(value) != len(args):
+                raise ModelFileError(f"{where} must be a list of {len(args)} items, got {len(value)}.")
+            return tuple(check_value(v, a, f"{where}[{i}]") for i, (v, a) in enumerate(zip(value, args)))
+        item = args[0] if args else Any
+        items = [check_value(v, item, f"{where}[{i}]") for i, v in enumerate(value)]
+        return tuple(items) if origin is tuple else items
+    if origin is dict or hint is dict:
+        if not isinstance(value, dict):
+            raise ModelFileError(f"{where} must be an object, got {value!r:.80}.")
+        item = args[1] if len(args) == 2 else Any
+        return {k: check_value(v, item, f"{where}.{k}") for k, v in value.items()}
+    raise TypeError(f"check_value has no rule for the annotation {hint!r} (of {where})")
+
+
+def from_json(cls: type[T], data: Any, where: str) -> T:
+    """An instance of the dataclass ``cls`` from the JSON object ``data``: every field of the object
+    must be a field of ``cls`` and of its annotated type; missing fields take their defaults (or are
+    errors when they have none). Errors of the dataclass's own checks (``__post_init__``) name ``where``.
+    """
+    if not isinstance(data, dict):
+        raise ModelFileError(f"{where} must be an object, got {type(data).__name__} {data!r:.80}.")
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        raise ModelFileError(f"{where} has unknown fields {unknown}; known: {sorted(fields)}.")
+    missing = sorted(n for n, f in fields.items() if n not in data and f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING)
+    if missing:
+        raise ModelFileError(f"{where} lacks the fields {missing}.")
+    values = {k: check_value(v, hints[k], f"{where}.{k}") for k, v in data.items()}
+    try:
+        return cls(**values)
+    except (ValueError, TypeError, KeyError) as exc:
+        raise ModelFileError(f"{where}: {exc}") from exc
+
+
+# ---------------------------------------------------------------------------------------------- metadata
+@dataclass
+class FittedOn:
+    """What a model's demonstrations were recorded from: the env and the observation camera's image.
+
+    ``camera`` None (files written before the camera was recorded, or hand-made datasets) means the
+    env's default camera; :meth:`image_kwargs` resolves it, so the camera is always checked.
+    """
+
+    env_id: str
+    width: int
+    height: int
+    camera: str | None
+
+    def __post_init__(self) -> None:
+        for key in ("width", "height"):
+            value = getattr(self, key)
+            if not 16 <= value <= 1024:
+                raise ValueError(f"{key}={value} is not an image size (16 to 1024 pixels)")
+
+    def image_kwargs(self) -> dict[str, Any]:
+        """``width``, ``height`` and ``camera`` (a name, the env's default one if none was recorded)."""
+        from stagegym.envs.registry import default_camera
+
+        out: dict[str, Any] = {"width": self.width, "height": self.height}
+        camera = self.camera or default_camera(self.env_id)
+        if camera is not None:
+            out["camera"] = camera
+        return out
+
+
+__all__ = [
+    "LIMITS",
+    "FittedOn",
+    "ModelFileError",
+    "ModelZip",
+    "ZipLimits",
+    "check_value",
+    "check_zip_bytes",
+    "from_json",
+    "parse_json",
+    "read_model_zip",
+]
