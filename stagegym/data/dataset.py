@@ -190,6 +190,21 @@ class Episode:
         return self.kind == "expert"
 
     @property
+    def within_stage_progress(self) -> np.ndarray:
+        """Progress through the stage being worked on, per observation: 0 at the stage's first frame,
+        rising linearly to its end; 1 once every stage is done. Stages never completed rise to the
+        last frame (meaningful for successful episodes, whose stage ends are all known)."""
+        ends = self.stage_ends
+        out = np.ones(self.num_frames)
+        start = 0
+        for end in ends:
+            stop = int(end) if end >= 0 else self.num_frames
+            if stop > start:
+                out[start:stop] = (np.arange(start, stop) - start) / (stop - start)
+            start = max(start, stop)
+        return out
+
+    @property
     def stage_ends(self) -> np.ndarray:
         """Observation index at which each stage was first completed (-1 where it never was).
 

@@ -108,19 +108,51 @@ def test_stage_filter_monotone_hysteresis_and_smoothing():
     assert smooth.tolist()[:6] == [0, 0, 0, 1, 1, 1]
 
 
+def test_potential_form_is_the_default_and_telescopes(model, ds):
+    """r_0 = 0 at the reset frame, r_t = gamma * Phi_t - Phi_{t-1} with Phi = (value + progress +
+    terminal) / (S + 1) in [0, 1]: the return is Phi_T - Phi_0 less (1 - gamma) per step of Phi held."""
+    assert StageTerminalConfig().reward == "potential" and model.config.gamma == 0.99
+    ep = ds[0]
+    out = model.score_episode(_obs(ep))
+    phi, ex = out.potential, out.extras
+    assert ((0 <= phi) & (phi <= 1)).all() and ((0 <= ex["progress"]) & (ex["progress"] <= 1)).all()
+    np.testing.assert_allclose(phi, (ex["stage_reward"] * 2 + ex["progress"] + ex["terminal_reward"]) / 4)
+    assert out.reward[0] == 0.0
+    np.testing.assert_allclose(out.reward[1:], 0.99 * phi[1:] - phi[:-1])
+    np.testing.assert_allclose(out.reward.sum(), phi[-1] - phi[0] - 0.01 * phi[1:].sum())
+    model.set_options(gamma=1.0)
+    try:
+        np.testing.assert_allclose(model.score_episode(_obs(ep)).reward.sum(), phi[-1] - phi[0])
+    finally:
+        model.set_options(gamma=0.99)
+    with pytest.raises(ValueError, match="gamma"):
+        StageTerminalConfig(gamma=0.0)
+
+
+def test_progress_head_rises_within_stages_on_expert_frames(model, ds):
+    """The within-stage progress regressor was fitted on expert frames: on them it tracks the label."""
+    assert model.progress_head is not None
+    ep = next(e for e in ds.episodes if e.is_expert and e.success)
+    label = ep.within_stage_progress
+    assert label[0] == 0.0 and label[-1] == 1.0 and label.min() >= 0 and label.max() <= 1
+    pred = model.score_episode(_obs(ep)).extras["progress"]
+    assert np.corrcoef(pred, label)[0, 1] > 0.8
+
+
 def test_cumulative_reward_is_the_weighted_sum(model, ds):
     ep = ds[0]
-    base = model.score_episode(_obs(ep))
-    sr, tr = base.extras["stage_reward"], base.extras["terminal_reward"]
-    assert ((0 <= sr) & (sr <= 1)).all() and set(np.unique(tr)) <= {0.0, 1.0}
-    np.testing.assert_allclose(base.reward, sr + tr)
-    model.set_options(w_stage=2.0, w_terminal=0.5, stage_reward="hard")
+    model.set_options(reward="cumulative")
     try:
+        base = model.score_episode(_obs(ep))
+        sr, tr = base.extras["stage_reward"], base.extras["terminal_reward"]
+        assert ((0 <= sr) & (sr <= 1)).all() and set(np.unique(tr)) <= {0.0, 1.0}
+        np.testing.assert_allclose(base.reward, sr + tr)
+        model.set_options(w_stage=2.0, w_terminal=0.5, stage_reward="hard")
         out = model.score_episode(_obs(ep))
         np.testing.assert_allclose(out.extras["stage_reward"], out.stage / 2)
         np.testing.assert_allclose(out.reward, 2.0 * out.stage / 2 + 0.5 * out.extras["terminal_reward"])
     finally:
-        model.set_options(w_stage=1.0, w_terminal=1.0, stage_reward="expected")
+        model.set_options(w_stage=1.0, w_terminal=1.0, stage_reward="expected", reward="potential")
     with pytest.raises(TypeError, match="unknown stage-terminal options \\['feature'\\]"):
         model.set_options(feature="hog")
 
@@ -151,10 +183,11 @@ def test_save_load_round_trip_and_no_pickle(model, model_path, ds):
     ep = ds[1]
     again = StageTerminalModel.load(model_path)
     np.testing.assert_allclose(again.score_episode(_obs(ep)).reward, model.score_episode(_obs(ep)).reward)
+    np.testing.assert_allclose(again.score_episode(_obs(ep)).extras["progress"], model.score_episode(_obs(ep)).extras["progress"])
     with zipfile.ZipFile(model_path) as z:
-        assert sorted(z.namelist()) == ["arrays.safetensors", "model.json", "stage.skops", "terminal.skops"]
+        assert sorted(z.namelist()) == ["arrays.safetensors", "model.json", "progress.skops", "stage.skops", "terminal.skops"]
         doc = json.loads(z.read("model.json"))
-        for name in ("stage.skops", "terminal.skops"):
+        for name in ("stage.skops", "terminal.skops", "progress.skops"):
             inner = zipfile.ZipFile(io.BytesIO(z.read(name))).namelist()  # skops: a JSON schema + .npy arrays, no pickle
             assert "schema.json" in inner and all(n == "schema.json" or n.endswith(".npy") for n in inner)
     assert doc["config"]["feature"] == "depth" and doc["meta"]["env_id"] == ENV and doc["num_stages"] == 3

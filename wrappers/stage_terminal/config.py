@@ -11,6 +11,8 @@ from stagegym.wrappers.features import make_feature
 MODEL_FORMAT = "stagegym-stage-terminal"
 MODEL_VERSION = 1
 CLASSIFIERS = ("knn", "svm", "rf")
+#: how a fitted model turns its estimates into a reward (see StageTerminalConfig.reward)
+REWARD_FORMS = ("potential", "cumulative", "perceptual")
 TERMINALS = (*CLASSIFIERS, "siamese")
 #: the only types a stage-terminal model file may contain beyond skops' own trusted set
 #: (scikit-learn's estimators and numpy): the Cython objects of KNN trees and decision trees
@@ -38,7 +40,16 @@ class StageTerminalConfig:
         terminal: terminal classifier, one of those or ``siamese``; None: same as ``classifier``.
         select_k: per-class top-k z-score selection (None: the feature's default, 0: off).
         w_stage, w_terminal: weights of the cumulative reward.
-        reward: ``cumulative`` or ``perceptual``.
+        reward: ``potential`` (the default, for agents): ``r = gamma * Phi(o') - Phi(o)`` with
+            ``Phi = (stage value + within-stage progress + terminal) / (num_stages + 1)`` in [0, 1], so an
+            episode's return telescopes to its progress gained, minus ``(1 - gamma)`` per step of
+            lingering: a failing episode that runs to the time limit cannot out-earn one that finishes.
+            ``cumulative``: the paper's ``w_stage * stage + w_terminal * terminal`` paid every step (its
+            figures; a long failing episode collects more of it than a short successful one).
+            ``perceptual``: the stage-distance reward.
+        gamma: discount of the potential form (match the agent's; SB3's default is 0.99).
+        progress_head: fit a within-stage progress regressor (``0`` at a stage's first frame, ``1`` at
+            its end, on expert episodes) of the classifier's kind; it fills ``Phi`` between stage steps.
         stage_reward: ``expected`` or ``hard``; terminal_reward: ``hard`` or ``prob``.
         smoothing: window (frames) of the moving average of stage probabilities (1: none).
         monotone, hysteresis: stage-order logic (see the module docstring).
@@ -58,7 +69,9 @@ class StageTerminalConfig:
     select_k: int | None = None
     w_stage: float = 1.0
     w_terminal: float = 1.0
-    reward: str = "cumulative"
+    reward: str = "potential"
+    gamma: float = 0.99
+    progress_head: bool = True
     stage_reward: str = "expected"
     terminal_reward: str = "hard"
     smoothing: int = 1
@@ -75,7 +88,7 @@ class StageTerminalConfig:
     blas_threads: int | None = 1
 
     #: options that change how a fitted model scores, not what it learned (make_stage_terminal kwargs)
-    RUNTIME = ("w_stage", "w_terminal", "reward", "stage_reward", "terminal_reward", "smoothing", "monotone", "hysteresis", "blas_threads")
+    RUNTIME = ("w_stage", "w_terminal", "reward", "gamma", "stage_reward", "terminal_reward", "smoothing", "monotone", "hysteresis", "blas_threads")
 
     def __post_init__(self) -> None:
         if self.classifier not in CLASSIFIERS:
@@ -84,8 +97,10 @@ class StageTerminalConfig:
             self.terminal = self.classifier
         if self.terminal not in TERMINALS:
             raise ValueError(f"terminal={self.terminal!r} is not one of {TERMINALS}")
-        if self.reward not in ("cumulative", "perceptual"):
-            raise ValueError(f"reward={self.reward!r} must be 'cumulative' or 'perceptual'")
+        if self.reward not in REWARD_FORMS:
+            raise ValueError(f"reward={self.reward!r} must be one of {REWARD_FORMS}")
+        if not 0.0 < self.gamma <= 1.0:
+            raise ValueError(f"gamma={self.gamma!r} must be in (0, 1]")
         if self.stage_reward not in ("expected", "hard"):
             raise ValueError(f"stage_reward={self.stage_reward!r} must be 'expected' or 'hard'")
         if self.terminal_reward not in ("hard", "prob"):

@@ -13,7 +13,7 @@ import numpy as np
 from stagegym.wrappers.features import feature_from_state
 from stagegym.wrappers.features.select import ZScoreSelector
 from stagegym.wrappers.stage_terminal.config import MODEL_FORMAT, MODEL_VERSION, ModelFileError, StageTerminalConfig
-from stagegym.wrappers.stage_terminal.heads import ClassifierHead
+from stagegym.wrappers.stage_terminal.heads import ClassifierHead, ProgressHead
 from stagegym.wrappers.stage_terminal.siamese import SiameseTerminal
 
 if TYPE_CHECKING:
@@ -52,6 +52,8 @@ def save_model(model: StageTerminalModel, path: str | Path) -> None:
         z.writestr("stage.skops", model.stage_head.to_bytes())
         if model.terminal_head is not None:
             z.writestr("terminal.skops", model.terminal_head.to_bytes())
+        if model.progress_head is not None:
+            z.writestr("progress.skops", model.progress_head.to_bytes())
 
 
 def _read(path: str | Path, members: tuple[str, ...]) -> tuple[dict, dict[str, bytes]]:
@@ -94,7 +96,7 @@ def load_model(cls: type[StageTerminalModel], path: str | Path) -> StageTerminal
     """Read a model written by :func:`save_model`, refusing anything that is not one with a ModelFileError."""
     from safetensors.numpy import load as st_load
 
-    doc, raw = _read(path, ("arrays.safetensors", "stage.skops", "terminal.skops"))
+    doc, raw = _read(path, ("arrays.safetensors", "stage.skops", "terminal.skops", "progress.skops"))
     try:
         arrays = st_load(raw["arrays.safetensors"])
     except Exception as exc:  # noqa: BLE001 - safetensors errors of a damaged entry
@@ -121,6 +123,8 @@ def load_model(cls: type[StageTerminalModel], path: str | Path) -> StageTerminal
         sconf["weights"] = tuple(sconf["weights"])
         model.siamese = SiameseTerminal(**sconf)
         model.siamese.load_arrays({k.removeprefix("siamese."): v for k, v in arrays.items() if k.startswith("siamese.")})
+    if raw.get("progress.skops") is not None:
+        model.progress_head = ProgressHead.from_bytes(model.config.classifier, raw["progress.skops"], str(path))
     if model.terminal_head is None and model.siamese is None and model.terminal_constant is None:
         raise ModelFileError(f"{path} has no terminal classifier; refit the model.")
     return model

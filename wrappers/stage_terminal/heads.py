@@ -52,7 +52,7 @@ def make_classifier(kind: str, cfg: StageTerminalConfig, *, binary: bool = False
 
 
 class FastForest:
-    """A fitted random forest as flat arrays, traversed for all trees at once in numpy.
+    """A fitted random forest (a classifier, or a one-output regressor with ``regression=True``) as flat arrays, traversed for all trees at once in numpy.
 
     scikit-learn's ``predict_proba`` costs ~6 ms for one sample with 100 trees (a joblib dispatch and
     a call per tree), twice a pixel env step; this costs ~0.1 ms and returns the same probabilities
@@ -60,10 +60,11 @@ class FastForest:
     tree can take the same number of steps; the loop stops once all samples sit in leaves.
     """
 
-    def __init__(self, forest, n_classes: int) -> None:
+    def __init__(self, forest, n_classes: int, *, regression: bool = False) -> None:
         feats, thr, children, values, roots = [], [], [], [], []
         offset = 0
-        classes = np.asarray(forest.classes_).astype(np.int64)
+        # a one-output regression forest: each leaf holds its mean target, averaged over trees as is
+        classes = np.zeros(1, dtype=np.int64) if regression else np.asarray(forest.classes_).astype(np.int64)
         for est in forest.estimators_:
             t = est.tree_
             n = t.node_count
@@ -75,7 +76,8 @@ class FastForest:
             right = np.where(leaf, own, t.children_right + offset)
             children.append(np.stack([left, right], axis=1).ravel())
             v = t.value[:, 0, :].astype(np.float64)
-            v = v / np.maximum(v.sum(1, keepdims=True), 1e-300)
+            if not regression:
+                v = v / np.maximum(v.sum(1, keepdims=True), 1e-300)
             full = np.zeros((n, n_classes))
             full[:, classes] = v
             values.append(full)
@@ -213,3 +215,75 @@ class ClassifierHead:
         if type(est).__name__ != expected or type(last).__name__ != final or not hasattr(est, "classes_"):
             raise ModelFileError(f"{where}: the {kind} classifier entry holds a fitted {type(est).__name__}, expected a fitted {expected}.")
         return cls(kind, est, n_classes)
+
+
+#: what a saved progress regressor of each classifier kind must be (outer type, final estimator)
+_EXPECTED_REGRESSORS = {"knn": ("Pipeline", "KNeighborsRegressor"), "svm": ("Pipeline", "SVR"), "rf": ("RandomForestRegressor", "RandomForestRegressor")}
+
+
+class ProgressHead:
+    """Within-stage progress in [0, 1] regressed from the stage features, by an estimator of the stage
+    classifier's kind (KNN / SVR / random forest): what fills the potential between stage steps.
+
+    Random forests score through :class:`FastForest` (a one-output regression forest is a forest whose
+    leaves hold one value), the others through scikit-learn.
+    """
+
+    def __init__(self, kind: str, estimator) -> None:
+        self.kind = kind
+        self.estimator = estimator
+        self._fast = None
+        if kind == "rf":
+            self._fast = FastForest(estimator, 1, regression=True)
+
+    @classmethod
+    def fit(cls, kind: str, x: np.ndarray, y: np.ndarray, cfg: StageTerminalConfig) -> ProgressHead:
+        from sklearn.ensemble import RandomForestRegressor
+        from sklearn.neighbors import KNeighborsRegressor
+        from sklearn.pipeline import Pipeline
+        from sklearn.preprocessing import StandardScaler
+        from sklearn.svm import SVR
+
+        if kind == "knn":
+            est = Pipeline([("scale", StandardScaler()), ("reg", KNeighborsRegressor(n_neighbors=min(cfg.knn_neighbors, len(x)), algorithm="brute"))])
+        elif kind == "svm":
+            est = Pipeline([("scale", StandardScaler()), ("reg", SVR(C=1.0, kernel="rbf", gamma="scale", epsilon=0.05))])
+        elif kind == "rf":
+            est = RandomForestRegressor(n_estimators=cfg.rf_trees, max_depth=cfg.rf_max_depth, n_jobs=1, random_state=cfg.seed)
+        else:
+            raise ValueError(f"unknown classifier {kind!r}; choose one of {CLASSIFIERS}")
+        est.fit(x, y)
+        return cls(kind, est)
+
+    def predict(self, x: np.ndarray) -> np.ndarray:
+        if len(x) == 0:
+            return np.zeros(0)
+        if self._fast is not None:
+            out = self._fast.predict_proba(x)[:, 0]
+        else:
+            out = np.asarray(self.estimator.predict(x), dtype=np.float64)
+        return np.clip(out, 0.0, 1.0)
+
+    def to_bytes(self) -> bytes:
+        import skops.io as sio
+
+        return sio.dumps(self.estimator)
+
+    @classmethod
+    def from_bytes(cls, kind: str, data: bytes, where: str) -> ProgressHead:
+        import skops.io as sio
+
+        try:
+            untrusted = sio.get_untrusted_types(data=data)
+        except Exception as exc:  # noqa: BLE001 - skops raises zip/json errors for a corrupt entry
+            raise ModelFileError(f"{where}: the progress regressor entry is corrupt ({type(exc).__name__}: {exc}).") from exc
+        unknown = sorted(set(untrusted) - set(TRUSTED_SKLEARN_TYPES))
+        if unknown:
+            raise ModelFileError(f"{where}: the progress regressor contains types outside the trusted list ({unknown}); refusing to load it.")
+        est = sio.loads(data, trusted=list(untrusted))
+        expected, final = _EXPECTED_REGRESSORS[kind]
+        last = est.steps[-1][1] if type(est).__name__ == "Pipeline" else est
+        if type(est).__name__ != expected or type(last).__name__ != final or not hasattr(last, "n_features_in_"):
+            raise ModelFileError(f"{where}: the {kind} progress entry holds a {type(est).__name__}, expected a fitted {expected}.")
+        return cls(kind, est)
+

@@ -16,7 +16,7 @@ from stagegym.wrappers.features import Feature, FrameHistory, make_feature, stac
 from stagegym.wrappers.features.select import ZScoreSelector
 from stagegym.wrappers.stage_terminal.config import StageTerminalConfig
 from stagegym.wrappers.stage_terminal.filter import StageFilter
-from stagegym.wrappers.stage_terminal.heads import ClassifierHead, blas_limit
+from stagegym.wrappers.stage_terminal.heads import ClassifierHead, ProgressHead, blas_limit
 from stagegym.wrappers.stage_terminal.siamese import SiameseTerminal
 
 #: channels of each image observation key (the frame history allocates its arrays from them)
@@ -44,6 +44,7 @@ class StageTerminalModel(RewardModel):
         self.select_terminal: ZScoreSelector | None = None
         self.stage_head: ClassifierHead | None = None
         self.terminal_head: ClassifierHead | None = None
+        self.progress_head: ProgressHead | None = None
         self.siamese: SiameseTerminal | None = None
         self.terminal_constant: float | None = None
         self.perceptual_mean: np.ndarray | None = None
@@ -124,6 +125,9 @@ class StageTerminalModel(RewardModel):
             if len(rows):
                 mean[k], std[k] = rows.mean(0), np.maximum(rows.std(0), floor)
         self.perceptual_mean, self.perceptual_std = mean, std
+        self.progress_head = None
+        if cfg.progress_head:
+            self.progress_head = self._fit_progress(ds, xs)
         t2 = time.perf_counter()
         self.terminal_head, self.siamese, self.terminal_constant = None, None, None
         if y_term.min() == y_term.max():
@@ -138,6 +142,19 @@ class StageTerminalModel(RewardModel):
         self.fit_seconds = {"feature": t1 - t0, "stage": t2 - t1, "terminal": t3 - t2}
         self.feature_external = bool(feature_fitted and self.feature.trainable)
         return self
+
+    def _fit_progress(self, ds: Any, xs: np.ndarray) -> ProgressHead | None:
+        """The within-stage progress regressor, on the frames of successful expert episodes (the only
+        ones whose stages have a known end); None when the dataset has none."""
+        bounds = np.cumsum([0] + [ep.num_frames for ep in ds.episodes])
+        rows, labels = [], []
+        for i, ep in enumerate(ds.episodes):
+            if ep.is_expert and ep.success:
+                rows.append(np.arange(bounds[i], bounds[i + 1]))
+                labels.append(ep.within_stage_progress)
+        if not rows:
+            return None
+        return ProgressHead.fit(self.config.classifier, xs[np.concatenate(rows)], np.concatenate(labels), self.config)
 
     def _select(self, feats: np.ndarray, labels: np.ndarray, which: str) -> np.ndarray:
         sel = None
@@ -157,9 +174,16 @@ class StageTerminalModel(RewardModel):
         return StageFilter(max(self.num_stages, 1), cfg.smoothing, cfg.monotone, cfg.hysteresis)
 
     def init_state(self, batch: int = 1) -> RewardState:
-        state = self._filter().init_state(batch)
+        state = self._reward_state(self._filter(), batch)
         if self.history_len > 1:
             state.update(self._history().init_state(batch))
+        return state
+
+    @staticmethod
+    def _reward_state(filt: StageFilter, batch: int) -> RewardState:
+        """The stage filter's state plus the previous frame's potential (for the potential form)."""
+        state = filt.init_state(batch)
+        state["potential_prev"] = np.zeros(batch)
         return state
 
     def set_options(self, **options: Any) -> StageTerminalModel:
@@ -240,15 +264,19 @@ class StageTerminalModel(RewardModel):
         terminal_reward = (p_term >= 0.5).astype(np.float64) if cfg.terminal_reward == "hard" else p_term.astype(np.float64)
         d = (((xs - self.perceptual_mean[stage]) / self.perceptual_std[stage]) ** 2).mean(1)
         perceptual = np.exp2(stage - (s - 1)) * np.exp(-0.5 * d)
-        if cfg.reward == "cumulative":
+        progress = self.progress_head.predict(xs) if self.progress_head is not None else np.zeros(len(xs))
+        phi = (value + progress + terminal_reward) / (s + 1)
+        first = state["filter_count"] == 0  # the reset frame: nothing done yet, nothing to pay
+        new_state["potential_prev"] = phi
+        potential = phi
+        if cfg.reward == "potential":
+            reward = np.where(first, 0.0, cfg.gamma * phi - state["potential_prev"])
+        elif cfg.reward == "cumulative":
             reward = cfg.w_stage * stage_reward + cfg.w_terminal * terminal_reward
-            total = cfg.w_stage + cfg.w_terminal
-            potential = reward / total if total > 0 else np.zeros_like(reward)
         else:
-            reward = perceptual
-            potential = perceptual
+            reward = potential = perceptual
         extras = {
-            "stage_raw": p_stage.argmax(1), "terminal_prob": p_term, "terminal": p_term >= 0.5,
+            "stage_raw": p_stage.argmax(1), "terminal_prob": p_term, "terminal": p_term >= 0.5, "progress": progress,
             "stage_reward": stage_reward, "terminal_reward": terminal_reward, "perceptual": perceptual,
         }  # fmt: skip
         out = RewardOutput(reward=reward.astype(np.float64), stage=stage, potential=potential.astype(np.float64), extras=extras)
@@ -281,7 +309,7 @@ class StageTerminalModel(RewardModel):
         (or ``options`` overriding smoothing / monotone / hysteresis / weights)."""
         cfg = replace(self.config, **options) if options else self.config
         filt = self._filter(cfg)
-        state = filt.init_state(1)
+        state = self._reward_state(filt, 1)
         outs = []
         for t in range(len(p_stage)):
             out, state = self._rewards(p_stage[t : t + 1], p_term[t : t + 1], xs[t : t + 1], filt, state, cfg)
