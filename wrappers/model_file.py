@@ -11,8 +11,8 @@ is the one reader of such files, shared by every plugin:
   strict JSON (``NaN`` and ``Infinity`` are refused) and its format tag and version are checked.
 * :func:`check_zip_bytes` applies the same caps to a zip held in memory (a skops estimator is one).
 * :func:`from_json` builds a dataclass from a JSON object, checking every field against its type
-  annotation (``int | None``, ``list[str]``, nested dataclasses, ...), so a wrong type is a
-  :class:`ModelFileError` naming the field, not an ``AttributeError`` deep inside loading.
+  annotation (:mod:`stagegym.schema`), so a wrong type is a :class:`ModelFileError` naming the field,
+  not an ``AttributeError`` deep inside loading.
 * :class:`FittedOn` is what every model records about its demonstrations: env id, image size and the
   camera, the env kwargs a model depends on and :meth:`~stagegym.wrappers.base.LearnedReward.check_env`
   compares against the env it is asked to score.
@@ -22,16 +22,14 @@ Nothing here imports code named by a file: plugins check names against registere
 
 from __future__ import annotations
 
-import dataclasses
 import io
 import json
-import math
-import types
-import typing
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
+
+from stagegym import schema
 
 MiB = 2**20
 
@@ -189,93 +187,10 @@ def check_zip_bytes(data: bytes, where: str, limits: ZipLimits = LIMITS) -> None
 
 
 # ---------------------------------------------------------------------------------------------- schema
-def _type_name(hint: Any) -> str:
-    if hint is type(None):
-        return "null"
-    if isinstance(hint, type) and not typing.get_args(hint):
-        return {"int": "an int", "float": "a number", "str": "a string", "bool": "true/false", "dict": "an object", "list": "a list"}.get(
-            hint.__name__, hint.__name__
-        )
-    return str(hint).replace("typing.", "")
-
-
-def check_value(value: Any, hint: Any, where: str) -> Any:
-    """``value`` (parsed JSON) checked against the type ``hint``; returns it with lists turned into the
-    tuples and objects into the dataclasses the hint names. ModelFileError names ``where`` otherwise."""
-    origin, args = typing.get_origin(hint), typing.get_args(hint)
-    if hint is Any:
-        return value
-    if origin in (typing.Union, types.UnionType):
-        for option in args:
-            try:
-                return check_value(value, option, where)
-            except ModelFileError:
-                continue
-        raise ModelFileError(f"{where} must be {' or '.join(_type_name(a) for a in args)}, got {value!r:.80}.")
-    if origin is typing.Literal:
-        if value not in args:
-            raise ModelFileError(f"{where} must be one of {list(args)}, got {value!r:.80}.")
-        return value
-    if dataclasses.is_dataclass(hint):
-        return from_json(hint, value, where)
-    if hint is type(None):
-        if value is not None:
-            raise ModelFileError(f"{where} must be null, got {value!r:.80}.")
-        return None
-    if hint is bool:
-        if not isinstance(value, bool):
-            raise ModelFileError(f"{where} must be true or false, got {value!r:.80}.")
-        return value
-    if hint is int:
-        if not isinstance(value, int) or isinstance(value, bool):
-            raise ModelFileError(f"{where} must be an int, got {value!r:.80}.")
-        return value
-    if hint is float:
-        if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
-            raise ModelFileError(f"{where} must be a finite number, got {value!r:.80}.")
-        return float(value)
-    if hint is str:
-        if not isinstance(value, str):
-            raise ModelFileError(f"{where} must be a string, got {value!r:.80}.")
-        return value
-    if origin in (list, tuple):
-        if not isinstance(value, list):
-            raise ModelFileError(f"{where} must be a list, got {value!r:.80}.")
-        if origin is tuple and args and args[-1] is not Ellipsis:
-            if len(value) != len(args):
-                raise ModelFileError(f"{where} must be a list of {len(args)} items, got {len(value)}.")
-            return tuple(check_value(v, a, f"{where}[{i}]") for i, (v, a) in enumerate(zip(value, args)))
-        item = args[0] if args else Any
-        items = [check_value(v, item, f"{where}[{i}]") for i, v in enumerate(value)]
-        return tuple(items) if origin is tuple else items
-    if origin is dict or hint is dict:
-        if not isinstance(value, dict):
-            raise ModelFileError(f"{where} must be an object, got {value!r:.80}.")
-        item = args[1] if len(args) == 2 else Any
-        return {k: check_value(v, item, f"{where}.{k}") for k, v in value.items()}
-    raise TypeError(f"check_value has no rule for the annotation {hint!r} (of {where})")
-
-
 def from_json(cls: type[T], data: Any, where: str) -> T:
-    """An instance of the dataclass ``cls`` from the JSON object ``data``: every field of the object
-    must be a field of ``cls`` and of its annotated type; missing fields take their defaults (or are
-    errors when they have none). Errors of the dataclass's own checks (``__post_init__``) name ``where``.
-    """
-    if not isinstance(data, dict):
-        raise ModelFileError(f"{where} must be an object, got {type(data).__name__} {data!r:.80}.")
-    hints = typing.get_type_hints(cls)
-    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
-    unknown = sorted(set(data) - set(fields))
-    if unknown:
-        raise ModelFileError(f"{where} has unknown fields {unknown}; known: {sorted(fields)}.")
-    missing = sorted(n for n, f in fields.items() if n not in data and f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING)
-    if missing:
-        raise ModelFileError(f"{where} lacks the fields {missing}.")
-    values = {k: check_value(v, hints[k], f"{where}.{k}") for k, v in data.items()}
-    try:
-        return cls(**values)
-    except (ValueError, TypeError, KeyError) as exc:
-        raise ModelFileError(f"{where}: {exc}") from exc
+    """The dataclass ``cls`` built from the JSON object ``data`` with every field's type checked
+    (:func:`stagegym.schema.from_json`); anything wrong is a ModelFileError naming the field."""
+    return schema.from_json(cls, data, where, error=ModelFileError)
 
 
 # ---------------------------------------------------------------------------------------------- metadata
@@ -315,7 +230,6 @@ __all__ = [
     "ModelFileError",
     "ModelZip",
     "ZipLimits",
-    "check_value",
     "check_zip_bytes",
     "from_json",
     "parse_json",
