@@ -68,12 +68,20 @@ def _extra_parameters() -> list[inspect.Parameter]:
         opt("print_config", bool, "--print-config", help="Print the effective config as TOML, then exit."),
         opt("dry_run", bool, "--dry-run", help="Show the planned runs (and those already recorded), then exit."),
         opt("quiet", bool, "--quiet", help="No live progress or per-run lines."),
+        opt(
+            "allow_import",
+            bool,
+            "--allow-import",
+            help="Let the grid name agents as 'module:Class', which imports and runs that code (a grid file is code then).",
+        ),
     ]
 
 
-def _fail(msg: str) -> typer.Exit:
-    console.print(f"[red]error:[/] {msg}")
-    return typer.Exit(2)
+def _fail(msg: str, code: int = 2) -> typer.Exit:
+    from rich.markup import escape
+
+    console.print(f"[red]error:[/] {escape(msg)}", highlight=False)  # messages quote lists: '[...]' is not markup
+    return typer.Exit(code)
 
 
 def bench(**kwargs: Any) -> None:
@@ -83,7 +91,7 @@ def bench(**kwargs: Any) -> None:
 
     config_path = kwargs.pop("config")
     list_agents, print_config = kwargs.pop("list_agents"), kwargs.pop("print_config")
-    dry_run, quiet = kwargs.pop("dry_run"), kwargs.pop("quiet")
+    dry_run, quiet, allow_import = kwargs.pop("dry_run"), kwargs.pop("quiet"), kwargs.pop("allow_import")
     if list_agents:
         _print_agents()
         return
@@ -96,17 +104,16 @@ def bench(**kwargs: Any) -> None:
         return
 
     from stagegym.bench.run import plan_bench, run_bench
+    from stagegym.bench.store import BenchBusyError, ResultsWriteError
 
     t0 = time.perf_counter()
     try:
-        plan = plan_bench(cfg)
+        plan = plan_bench(cfg, allow_import=allow_import)
     except (ValueError, FileExistsError, FileNotFoundError, PluginError) as exc:
         raise _fail(str(exc)) from None
     cfg = plan.config
     for name, why in plan.skipped_agents.items():
         console.print(f"[yellow]note:[/] skipping agent {name!r}: {why}")
-    if plan.moved_to:
-        console.print(f"moved the old results to {plan.moved_to}")
     agents = sorted({s.agent for s in plan.runs}, key=[s.agent for s in plan.runs].index)
     console.print(
         f"[bold]{cfg.name}[/]: {len(cfg.env)} env x {len(cfg.reward)} reward x {len(agents)} agent x {len(cfg.seeds)} seed "
@@ -119,14 +126,25 @@ def bench(**kwargs: Any) -> None:
         for s in plan.runs:
             console.print(f"  {'todo' if s.key in todo else 'done'}  {s.label()}  budget={s.budget} episodes={s.episodes}")
         return
-    result = run_bench(cfg, plan=plan, console=console, show_progress=not quiet)
+    try:
+        result = run_bench(cfg, plan=plan, console=console, show_progress=not quiet)
+    except BenchBusyError as exc:
+        raise _fail(str(exc), 1) from None
+    except ResultsWriteError as exc:
+        raise _fail(str(exc), 1) from None
+    if result.moved_to:
+        console.print(f"moved the old results to {result.moved_to}")
     console.print(f"{len(result.new_records)} runs in {result.seconds:.1f}s ({len(result.failed)} failed); results: {result.out}")
     if cfg.report and result.out.exists():
-        from stagegym.bench.report import write_report
+        from stagegym.bench.report import NoRecordsError, write_report
 
-        rep = write_report(result.out, cfg.report_path, reps=cfg.bootstrap_reps)
-        _print_table(rep)
-        console.print(f"report: {rep.markdown} (+ {', '.join(p.name for p in rep.images)})")
+        try:
+            rep = write_report(result.out, cfg.report_path, reps=cfg.bootstrap_reps)
+        except (NoRecordsError, ValueError) as exc:
+            console.print(f"[yellow]no report:[/] {exc}")
+        else:
+            _print_table(rep)
+            console.print(f"report: {rep.markdown} (+ {', '.join(p.name for p in rep.images)})")
     console.print(f"total {time.perf_counter() - t0:.1f}s")
     if result.failed:
         console.print(f"[red]{len(result.failed)} runs failed[/] (errors in the report); the same command retries them.")
@@ -148,11 +166,13 @@ def report(
     seed: int = typer.Option(0, help="Seed of the bootstrap."),
 ) -> None:
     """Write markdown tables (BODA Table I layout, IQM aggregates, every run) and PNG plots for a results file."""
-    from stagegym.bench.report import write_report
+    from stagegym.bench.report import NoRecordsError, write_report
 
     try:
         rep = write_report(results, out, reps=reps, seed=seed)
-    except FileNotFoundError as exc:
+    except NoRecordsError as exc:
+        raise _fail(str(exc), 1) from None
+    except (FileNotFoundError, ValueError) as exc:
         raise _fail(str(exc)) from None
     _print_table(rep)
     console.print(f"report: {rep.markdown} (+ {', '.join(p.name for p in rep.images) or 'no plots: no finished runs'})")

@@ -44,6 +44,9 @@ OVERRIDABLE: tuple[str, ...] = ("env_steps", "planner_iterations", "wall_time_s"
 #: evaluation episode ``i`` of training seed ``s`` resets with ``EVAL_SEED_BASE + 1000 * s + i``: far
 #: from the seeds agents train and collect demonstrations with, so evaluation is on unseen episodes
 EVAL_SEED_BASE = 1_000_000
+#: the most runs one grid may have: every run trains and evaluates an agent (seconds to hours), so a
+#: grid past this is a typo (``--seeds 0-1000000``); split a real one into several grids and files
+MAX_RUNS = 10_000
 
 
 def _help(text: str, *, cli: bool = True) -> dict[str, Any]:
@@ -207,9 +210,10 @@ def split_list(value: Any) -> list[str]:
 
 
 def parse_seeds(value: Any) -> list[int]:
-    """Seeds from ints, comma lists and inclusive ranges: ``["0-2", "7"]`` -> ``[0, 1, 2, 7]``."""
+    """Seeds from ints, comma lists and inclusive ranges: ``["0-2", "7"]`` -> ``[0, 1, 2, 7]``; more
+    than :data:`MAX_RUNS` seeds is an error (checked before a range is expanded)."""
     items = [value] if isinstance(value, (str, int)) else list(value)
-    out: list[int] = []
+    out: dict[int, None] = {}  # ordered and O(1) to test: a list made long ranges quadratic
     for item in items:
         for part in str(item).split(","):
             part = part.strip()
@@ -220,13 +224,15 @@ def parse_seeds(value: Any) -> list[int]:
                     lo, hi = (int(x) for x in part.split("-", 1))
                     if hi < lo:
                         raise ValueError
-                    seeds = list(range(lo, hi + 1))
+                    seeds = range(lo, hi + 1)
                 else:
-                    seeds = [int(part)]
+                    seeds = range(int(part), int(part) + 1)
             except ValueError:
                 raise ValueError(f"bad seed {part!r}: give non-negative integers, comma lists or ranges like 0-4.") from None
-            out.extend(s for s in seeds if s not in out)
-    return out
+            if len(seeds) + len(out) > MAX_RUNS:
+                raise ValueError(f"seeds {part!r} make more than {MAX_RUNS} seeds; a grid runs every one of them (give fewer, e.g. 0-9).")
+            out.update(dict.fromkeys(seeds))
+    return list(out)
 
 
 def validate(cfg: BenchConfig) -> None:
@@ -234,6 +240,14 @@ def validate(cfg: BenchConfig) -> None:
     for key in ("env", "reward", "agent", "seeds"):
         if not getattr(cfg, key):
             raise ValueError(f"the grid needs at least one {key} (--{key}).")
+    if any(not isinstance(s, int) or isinstance(s, bool) or s < 0 for s in cfg.seeds):
+        raise ValueError(f"seeds must be non-negative integers, got {cfg.seeds[:10]}.")
+    size = len(cfg.env) * len(cfg.reward) * len(cfg.agent) * len(cfg.seeds)
+    if size > MAX_RUNS:
+        raise ValueError(
+            f"the grid has {len(cfg.env)} env x {len(cfg.reward)} reward x {len(cfg.agent)} agent x {len(cfg.seeds)} seed = {size} runs, "
+            f"more than {MAX_RUNS}; split it into smaller grids (each with its own --out)."
+        )
     if cfg.backend not in BACKENDS:
         raise ValueError(f"backend {cfg.backend!r} is not one of {BACKENDS}.")
     if cfg.episodes < 1:

@@ -146,7 +146,7 @@ def build_cells(records: list[dict[str, Any]]) -> tuple[list[str], list[str], di
         cell.stage_success.append([float(x) for x in m["stage_success"]])
         cell.success.append(float(m["success"]))
         cell.stage_mean.append(float(m["stage_mean"]))
-        cell.mean_return.append(float(m["mean_return"]))
+        cell.mean_return.append(np.nan if m["mean_return"] is None else float(m["mean_return"]))  # None: a NaN return
         cell.reward_spearman.append(np.nan if m.get("reward_spearman") is None else float(m["reward_spearman"]))
         cell.return_spearman.append(np.nan if m.get("return_spearman") is None else float(m["return_spearman"]))
         cell.steps_per_s.append(np.nan if m.get("eval_steps_per_s") is None else float(m["eval_steps_per_s"]))

@@ -28,8 +28,12 @@ import numpy as np
 from stagegym.bench.methods import build_cells, grid_order, load_results, short_env, summarize_methods
 from stagegym.bench.metrics import Interval
 from stagegym.bench.plots import plot_aggregate, plot_learning_curves, plot_stage_success, plot_table
-from stagegym.bench.store import jsonable
+from stagegym.bench.store import check_results_path, jsonable
 from stagegym.bench.tables import aggregate_rows, markdown_table, run_rows, table1_rows
+
+
+class NoRecordsError(ValueError):
+    """A results file without one valid record: there is nothing to report."""
 
 
 @dataclass
@@ -51,9 +55,14 @@ def write_report(results: str | Path, out_dir: str | Path | None = None, *, reps
     results = Path(results)
     if not results.exists():
         raise FileNotFoundError(f"no results file at {results}; run `stagegym bench --out {results}` first.")
+    check_results_path(results)
     out = Path(out_dir) if out_dir is not None else results.parent
-    out.mkdir(parents=True, exist_ok=True)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"the report goes to a folder, and {out} is not one; give --out a folder.")
     ok, failed = load_results(results)
+    if not ok and not failed:
+        raise NoRecordsError(f"{results} holds no valid record (see the warnings above); nothing to report.")
+    out.mkdir(parents=True, exist_ok=True)
     methods, envs, cells = build_cells(ok)
     header, rows = table1_rows(methods, envs, cells)
     table1 = markdown_table(header, rows)
@@ -137,4 +146,4 @@ def write_report(results: str | Path, out_dir: str | Path | None = None, *, reps
     return Report(md_path, images, summary_path, table1, header, rows, len(ok), len(failed))
 
 
-__all__ = ["Report", "write_report"]
+__all__ = ["NoRecordsError", "Report", "write_report"]

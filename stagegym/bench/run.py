@@ -4,7 +4,13 @@ finished run to the results file.
 The parent process is the only writer of the results file; workers return records (from
 :func:`stagegym.bench.execute.execute_run`). So a run is recorded exactly when it has finished, a kill
 of the bench at any moment loses only runs in flight, and ``--resume`` (the default) continues from
-the file.
+the file. :func:`run_bench` holds the file's lock (:class:`~stagegym.bench.store.ResultsLock`) from the
+moment it reads which runs are done until its last record, so a second bench on the same file refuses
+to start instead of running the same runs again; :func:`plan_bench` only reads.
+
+A grid names code: ``module:Class`` agents are imported. Grids do that only when the caller says so
+(``allow_import=True``, the CLI's ``--allow-import``); agents registered as entry points are installed
+code and need no flag.
 """
 
 from __future__ import annotations
@@ -25,7 +31,15 @@ from typing import Any
 from stagegym.bench.config import DEFAULT_AGENTS, BenchConfig, RunSpec, expand, resolve_env, resolve_reward
 from stagegym.bench.execute import error_record, execute_run, run_env_kwargs
 from stagegym.bench.progress import BenchProgress
-from stagegym.bench.store import append_record, done_keys, move_aside, read_records
+from stagegym.bench.store import (
+    ResultsLock,
+    ResultsWriteError,
+    append_record,
+    check_results_path,
+    done_keys,
+    move_aside,
+    read_records,
+)
 
 #: testing hook: the bench SIGKILLs itself after appending this many records (a real, uncatchable kill)
 CRASH_ENV_VAR = "STAGEGYM_BENCH_CRASH_AFTER"
@@ -36,27 +50,35 @@ OnRecord = Callable[[dict[str, Any]], None]
 # ---------------------------------------------------------------------- planning
 @dataclass
 class Plan:
-    """The grid after name resolution: all runs, the ones still to do, and agents left out."""
+    """The grid after name resolution: all runs, the ones still to do (as the results file said when
+    planned; :func:`run_bench` reads it again under its lock), and agents left out."""
 
     config: BenchConfig
     runs: list[RunSpec]
     todo: list[RunSpec]
     skipped_agents: dict[str, str] = field(default_factory=dict)
     existing: list[dict[str, Any]] = field(default_factory=list)
-    moved_to: Path | None = None
 
 
-def plan_bench(cfg: BenchConfig) -> Plan:
+def plan_bench(cfg: BenchConfig, *, allow_import: bool = False) -> Plan:
     """Resolve envs, rewards and agents (clear errors listing the known names), check each reward's env
-    kwargs against the grid's, expand the grid and drop runs already recorded.
+    kwargs against the grid's, expand the grid and drop runs already recorded. Reads, never writes.
 
     Agents that do not import are skipped with a note when the agent list is the built-in default (the
     quick grid runs with whatever exists); an explicitly requested agent that does not import is a
-    :class:`~stagegym.plugins.PluginError`."""
+    :class:`~stagegym.plugins.PluginError`. A ``module:Class`` agent is imported only with
+    ``allow_import=True`` (a PluginError says so otherwise)."""
     from stagegym.bench.agents import agent_available, load_agent_class
-    from stagegym.plugins import PluginError
+    from stagegym.plugins import PluginError, available
 
     cfg = dataclasses.replace(cfg, env=[resolve_env(e) for e in cfg.env], reward=[resolve_reward(r) for r in cfg.reward])
+    imports = [a for a in cfg.agent if ":" in a and a not in available("agents")]
+    if imports and not allow_import:
+        raise PluginError(
+            f"the grid names agents by module path ({', '.join(imports)}): running it imports that code. A grid file is code "
+            "then; if you trust it, pass --allow-import (allow_import=True), or register the agent as a 'stagegym.agents' entry point."
+        )
+    check_results_path(cfg.out_path)
     skipped: dict[str, str] = {}
     costs: dict[str, int] = {}
     default_agents = list(cfg.agent) == list(DEFAULT_AGENTS)
@@ -74,21 +96,24 @@ def plan_bench(cfg: BenchConfig) -> Plan:
     runs.sort(key=lambda s: -costs[s.agent])  # stable: long runs first, so workers end together
     _check_env_kwargs(runs)
 
-    out = cfg.out_path
-    moved = None
-    if cfg.overwrite:
-        moved = move_aside(out)
-        existing: list[dict[str, Any]] = []
-    else:
-        existing = read_records(out, repair=True)
-        if existing and not cfg.resume:
-            raise FileExistsError(
-                f"{out} already has {len(existing)} records; pass --resume to skip the runs it has, "
-                "--overwrite to move it aside and start again, or --out for another file."
-            )
+    existing = _existing_records(cfg, repair=False)
     done = done_keys(existing)
     todo = [s for s in runs if s.key not in done]
-    return Plan(cfg, runs, todo, skipped, existing, moved)
+    return Plan(cfg, runs, todo, skipped, existing)
+
+
+def _existing_records(cfg: BenchConfig, *, repair: bool) -> list[dict[str, Any]]:
+    """The records a grid resumes from (none with --overwrite); FileExistsError if it may not resume."""
+    if cfg.overwrite:
+        return []
+    out = cfg.out_path
+    existing = read_records(out, repair=repair)
+    if existing and not cfg.resume:
+        raise FileExistsError(
+            f"{out} already has {len(existing)} records; pass --resume to skip the runs it has, "
+            "--overwrite to move it aside and start again, or --out for another file."
+        )
+    return existing
 
 
 def _check_env_kwargs(runs: list[RunSpec]) -> None:
@@ -114,6 +139,7 @@ class BenchResult:
     seconds: float
     skipped_agents: dict[str, str]
     interrupted: bool = False
+    moved_to: Path | None = None
 
     @property
     def failed(self) -> list[dict[str, Any]]:
@@ -126,12 +152,28 @@ def run_bench(
     plan: Plan | None = None,
     console: Any = None,
     show_progress: bool = True,
+    allow_import: bool = False,
 ) -> BenchResult:
-    """Run the grid's missing runs and append their records to ``cfg.out_path``."""
+    """Run the grid's missing runs and append their records to ``cfg.out_path``, holding the file's
+    lock throughout (:class:`~stagegym.bench.store.BenchBusyError` if another bench holds it).
+
+    Which runs are missing is read again once the lock is held, so a plan made earlier cannot repeat
+    runs another bench finished since. A record that cannot be written (a full disk) stops the bench
+    with a :class:`~stagegym.bench.store.ResultsWriteError`; the records before it are intact."""
+    plan = plan or plan_bench(cfg, allow_import=allow_import)
+    with ResultsLock(plan.config.out_path):
+        moved = move_aside(plan.config.out_path) if plan.config.overwrite else None
+        done = done_keys(_existing_records(plan.config, repair=True))
+        plan = dataclasses.replace(plan, todo=[s for s in plan.runs if s.key not in done])
+        result = _run_locked(plan, console, show_progress)
+    result.moved_to = moved
+    return result
+
+
+def _run_locked(plan: Plan, console: Any, show_progress: bool) -> BenchResult:
     from rich.console import Console
 
     console = console or Console()
-    plan = plan or plan_bench(cfg)
     cfg = plan.config  # names resolved
     out = cfg.out_path
     config_dict = cfg.to_dict()
@@ -141,7 +183,14 @@ def run_bench(
     t0 = time.perf_counter()
 
     def on_record(rec: dict[str, Any]) -> None:
-        append_record(out, rec)
+        try:
+            append_record(out, rec)
+        except OSError as exc:
+            raise ResultsWriteError(
+                f"could not append the record of run {rec.get('run_id')} to {out}: {exc.strerror or exc}. The {len(new)} runs "
+                "this bench recorded before it, and all earlier records, are intact (at worst the last line is cut short). "
+                "Free the space (or fix the mount) and run the same command again: resume repairs the file and runs what is missing."
+            ) from exc
         new.append(rec)
         if crash_after and len(new) >= crash_after:
             os.kill(os.getpid(), signal.SIGKILL)

@@ -117,22 +117,26 @@ def test_resume_after_a_kill_loses_and_duplicates_nothing(tmp_path):
 
 
 def test_reader_tolerates_damage(tmp_path):
+    from tests.bench.test_report import PUSH, record
+
     path = tmp_path / "r.jsonl"
-    append_record(path, {"key": "a", "status": "ok", "x": float("nan")})
-    append_record(path, {"key": "b", "status": "ok"})
-    assert [r["key"] for r in read_records(path)] == ["a", "b"]
+    recs = [record(PUSH, "expert", "dense", seed, [1.0, 1.0, 1.0], status="error" if seed == 3 else "ok") for seed in range(4)]
+    seeds = lambda records: [r["run"]["seed"] for r in records]  # noqa: E731
+    append_record(path, {**recs[0], "x": float("nan")})
+    append_record(path, recs[1])
+    assert seeds(read_records(path)) == [0, 1]
     assert read_records(path)[0]["x"] is None, "NaN is stored as null (strict JSON)"
     # complete JSON lacking only its newline is kept, and the newline is restored on repair
     with open(path, "ab") as fh:
-        fh.write(b'{"key": "c", "status": "ok"}')
-    assert [r["key"] for r in read_records(path, repair=True)] == ["a", "b", "c"]
-    append_record(path, {"key": "d", "status": "error"})
-    assert [r["key"] for r in read_records(path)] == ["a", "b", "c", "d"]
+        fh.write(json.dumps(recs[2]).encode())
+    assert seeds(read_records(path, repair=True)) == [0, 1, 2]
+    append_record(path, recs[3])
+    assert seeds(read_records(path)) == [0, 1, 2, 3]
     # a corrupt line in the middle is skipped with a warning, the rest still reads
     data = path.read_bytes().splitlines(keepends=True)
     path.write_bytes(data[0] + b"garbage\n" + b"".join(data[1:]))
     with pytest.warns(UserWarning, match="not a JSON record"):
-        assert [r["key"] for r in read_records(path)] == ["a", "b", "c", "d"]
+        assert seeds(read_records(path)) == [0, 1, 2, 3]
 
 
 @pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="ray is not installed (pip install ray)")
@@ -153,7 +157,7 @@ def test_unknown_names_list_the_known_ones(tmp_path):
     with pytest.raises(PluginError, match="unknown agent 'nope'; registered: .*expert.*random"):
         plan_bench(small_config(tmp_path, agent=["nope"]))
     with pytest.raises(PluginError, match="needs module no_such_pkg.agents"):
-        plan_bench(small_config(tmp_path, agent=["no_such_pkg.agents:Agent"]))
+        plan_bench(small_config(tmp_path, agent=["no_such_pkg.agents:Agent"]), allow_import=True)
 
 
 def test_default_grid_skips_agents_that_do_not_import(tmp_path, monkeypatch):
