@@ -148,6 +148,12 @@ class RewardModel(ABC):
         """The env the model was fitted on (None: any)."""
         return None
 
+    @property
+    def train_seeds(self) -> list[list[int]] | None:
+        """Seed ranges ``[[lo, hi], ...]`` of the episodes it was fitted on (None: unknown or not fitted
+        from data); evaluation refuses data from these seeds as not held out."""
+        return None
+
     def init_state(self, batch: int = 1) -> RewardState:
         """The reward state of ``batch`` fresh episodes (before their reset observation is scored)."""
         del batch

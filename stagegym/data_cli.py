@@ -39,16 +39,22 @@ def collect_cmd(
     random_share: float | None = typer.Option(None, help="Fraction of negatives that are random trajectories (default: cycle)."),
     max_steps: int | None = typer.Option(None, help="Cap on episode length (negatives run to it; default: the env's limit)."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace OUT if it exists."),
+    disjoint_from: list[Path] = typer.Option([], "--disjoint-from", help="Refuse to reuse any seed of these datasets (held-out data: pass the training set)."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
 ) -> None:
     """Record expert and negative episodes of ENV_ID (images, depth, state, actions, stage labels)."""
-    from stagegym.data import collect
+    from stagegym.data import DatasetError, collect, read_seed_ranges
 
     env_id = resolve_env_id(env_id)
+    try:
+        exclude = [r for p in disjoint_from for r in read_seed_ranges(p)]
+    except (FileNotFoundError, DatasetError) as exc:
+        raise typer.BadParameter(str(exc)) from exc
     try:
         stats = collect(
             env_id, episodes, negatives, out, seed=seed, width=width, height=height, camera=camera, noise=noise,
             random_share=random_share, max_steps=max_steps, overwrite=overwrite, progress=progress,
+            exclude_seeds=exclude,
         )  # fmt: skip
     except (FileExistsError, ValueError, RuntimeError) as exc:
         raise typer.BadParameter(str(exc)) from exc

@@ -4,9 +4,10 @@ A typer sub-app; ``stagegym/cli.py`` mounts it with ``app.add_typer(rewards_app,
 
 * ``fit NAME --data D.h5 --out M.zip [NAME's own flags]``: any reward plugin with a config, e.g.
   ``fit stage-terminal --feature hog --classifier svm --svm-c 3``; ``fit NAME --help`` lists them
-* ``eval M.zip --data D.h5``: the paper's protocol (2-fold cross-validation repeated 5 times, split by
-  episode) with the model's settings, confusion matrices, the saved model's own accuracy on D, and a
-  PNG of predicted stage and cumulative reward against time.
+* ``eval M.zip --data HELDOUT.h5``: held-out reward quality of any plugin's model (stage accuracy and
+  confusion, VOC, AUROC of returns expert vs each failure, Kendall tau over a policy ladder, EPIC; see
+  :mod:`stagegym.wrappers.quality`), refusing data from the training seeds; ``--cv`` adds the paper's
+  protocol (2-fold cross-validation repeated 5 times, split by episode) on D; a PNG of the potential.
 * ``table --data D.h5``: feature x classifier accuracies in the layout of the paper's Table 2 (markdown).
 """
 
@@ -123,36 +124,78 @@ def _confusion_table(title: str, matrix: np.ndarray, names: list[str]) -> Table:
 
 @app.command("eval")
 def eval_cmd(
-    model_path: Path = typer.Argument(..., metavar="MODEL", help="A model written by `stagegym rewards fit`."),
-    data: Path = typer.Option(..., "--data", "-d", help="Demonstrations of the same env and image size."),
-    folds: int = typer.Option(2, help="Cross-validation folds."),
-    repeats: int = typer.Option(5, help="Repeats of the k-fold split."),
-    seed: int = typer.Option(0, help="Seed of the splits."),
-    plot: Path | None = typer.Option(None, help="PNG of stage and cumulative reward against time (default: MODEL with .png)."),
+    model_path: Path = typer.Argument(..., metavar="MODEL", help="A model written by `stagegym rewards fit` (any plugin)."),
+    data: Path = typer.Option(..., "--data", "-d", help="Held-out demonstrations: same env and image, seeds the model was not fitted on."),
+    ladder_noise: str = typer.Option(",".join(f"{x:g}" for x in (0.3, 1.0, 3.0)), help="Action noise of the extra expert rungs of the policy ladder (comma list; '' for none)."),
+    ladder_episodes: int = typer.Option(3, help="Episodes per extra rung."),
+    allow_overlap: bool = typer.Option(False, "--allow-overlap", help="Evaluate even if DATA shares seeds with the training data (the numbers are then in-sample)."),
+    cv: bool = typer.Option(False, "--cv", help="Also run the paper's protocol on DATA (stage-terminal: k-fold CV repeated, split by episode)."),
+    folds: int = typer.Option(2, help="--cv: folds."),
+    repeats: int = typer.Option(5, help="--cv: repeats of the k-fold split."),
+    seed: int = typer.Option(0, help="--cv: seed of the splits."),
+    plot: Path | None = typer.Option(None, help="PNG of the potential against time by episode kind (default: MODEL with .png)."),
+    markdown: Path | None = typer.Option(None, "--markdown", help="Write the report as markdown here."),
     json_out: Path | None = typer.Option(None, "--json", help="Write the numbers as JSON here."),
     threads: int | None = typer.Option(None, help="torch CPU threads."),
 ) -> None:
-    """Stage and terminal accuracy with the paper's protocol (k-fold CV repeated, split by episode)."""
-    from stagegym.wrappers.stage_terminal import ModelFileError, StageTerminalModel, cross_validate, plot_traces
+    """Held-out reward quality: stage accuracy, VOC, AUROC of returns (expert vs each failure), Kendall tau
+    over a policy ladder, EPIC distance to the simulator's progress (see `stagegym.wrappers.quality`)."""
+    from rich.markdown import Markdown
+
+    from stagegym.wrappers.base import load_model_file
+    from stagegym.wrappers.quality import SeedOverlapError, check_heldout, evaluate, noisy_expert_episodes, plot_potentials
 
     _torch_threads(threads)
     try:
-        model = StageTerminalModel.load(model_path)
-    except (FileNotFoundError, ModelFileError) as exc:
+        name, model = load_model_file(model_path)
+    except (FileNotFoundError, ValueError) as exc:
         raise typer.BadParameter(str(exc)) from exc
-    ds = _load_data(data, expect_env_id=model.meta["env_id"], expect_size=(model.meta["width"], model.meta["height"]))
+    need = model.env_kwargs()
+    size = (need["width"], need["height"]) if "width" in need and "height" in need else None
+    ds = _load_data(data, expect_env_id=model.env_id, expect_size=size)
+    train = model.train_seeds
+    try:
+        check_heldout(train, ds)
+    except SeedOverlapError as exc:
+        if not allow_overlap:
+            raise typer.BadParameter(str(exc)) from exc
+        console.print(f"[yellow]warning:[/] {exc} (--allow-overlap: the numbers below are in-sample)")
+        train = None
+    try:
+        noises = [float(x) for x in ladder_noise.split(",") if x.strip()]
+    except ValueError as exc:
+        raise typer.BadParameter(f"--ladder-noise must be a comma list of numbers, got {ladder_noise!r}") from exc
+    t0 = time.perf_counter()
+    extra = noisy_expert_episodes(ds, noises, ladder_episodes, avoid=model.train_seeds) if noises and ladder_episodes > 0 else []
+    rep = evaluate(model, ds, extra=extra, train_seeds=train)
+    title = f"{name} ({model_path.name}) on {data.name}: {ds.summary()}, {time.perf_counter() - t0:.0f} s"
+    text = rep.markdown(title)
+    console.print(Markdown(text))
+    plot = plot if plot is not None else model_path.with_suffix(".png")
+    plot_potentials(rep, plot, title=f"{ds.meta.env_id}: {name} potential on held-out episodes")
+    console.print(f"plot: {plot}")
+    doc: dict[str, Any] = {"model": str(model_path), "plugin": name, "data": str(data), "heldout": rep.summary()}
+    if cv:
+        doc["cv"] = _paper_protocol(model, ds, folds, repeats, seed, data)
+    if markdown is not None:
+        markdown.parent.mkdir(parents=True, exist_ok=True)
+        markdown.write_text(text)
+    if json_out is not None:
+        json_out.write_text(json.dumps(doc, indent=1))
+
+
+def _paper_protocol(model: Any, ds: Any, folds: int, repeats: int, seed: int, data: Path) -> dict[str, Any]:
+    """The stage-terminal paper's protocol on ``ds`` (k-fold CV by episode, repeated), printed; its summary."""
+    from stagegym.wrappers.stage_terminal import StageTerminalModel, cross_validate
+
+    if not isinstance(model, StageTerminalModel):
+        console.print(f"[yellow]--cv:[/] the paper's protocol is defined for stage-terminal models, not {type(model).__name__}; skipped.")
+        return {}
     names = list(ds.meta.stage_names)
-    # the saved model itself on this data (the training accuracy when DATA is what it was fitted on)
-    fr = ds.frames(keys=model.obs_keys)
-    pred = model.predict_frames(fr.obs, fr.episode)
-    direct_stage = float((pred["p_stage"].argmax(1) == fr.stage_class(ds.num_stages)).mean())
-    direct_term = float(((pred["p_terminal"] >= 0.5) == fr.terminal).mean())
     t0 = time.perf_counter()
     rep = cross_validate(ds, model.config, folds=folds, repeats=repeats, seed=seed)
-    seconds = time.perf_counter() - t0
     cfg = model.config
-    console.print(f"[bold]{model_path}[/]: {cfg.feature} + {cfg.classifier} (terminal {cfg.terminal}) on {ds.summary()}")
-    table = Table(title=f"{folds}-fold cross-validation x {repeats} (split by episode), {seconds:.0f} s")
+    table = Table(title=f"{data.name}: {folds}-fold cross-validation x {repeats} (split by episode), {time.perf_counter() - t0:.0f} s")
     for col in ("metric", "mean [%]", "std [%]"):
         table.add_column(col, justify="right" if col != "metric" else "left")
     labels = {
@@ -167,16 +210,9 @@ def eval_cmd(
     for metric, label in labels.items():
         table.add_row(label, _pct(rep.mean(metric)), _pct(rep.std(metric)))
     console.print(table)
-    console.print(f"saved model on all of {data.name}: stage accuracy {_pct(direct_stage)} %, terminal accuracy {_pct(direct_term)} %")
     console.print(_confusion_table("stage confusion (test folds summed)", rep.stage_confusion, names))
     console.print(_confusion_table("terminal confusion (test folds summed)", rep.terminal_confusion, ["not done", "done"]))
-    plot = plot if plot is not None else model_path.with_suffix(".png")
-    plot_traces(rep, plot, title=f"{ds.meta.env_id}: {cfg.feature} + {cfg.classifier}")
-    console.print(f"plot: {plot}")
-    if json_out is not None:
-        doc = {"model": str(model_path), "data": str(data), "config": cfg.to_json(), "cv": rep.summary(),
-               "saved_model_on_data": {"stage_acc": direct_stage, "terminal_acc": direct_term}}  # fmt: skip
-        json_out.write_text(json.dumps(doc, indent=1))
+    return rep.summary()
 
 
 @app.command("table")

@@ -252,6 +252,31 @@ def make_reward(name: str, env: gym.Env, **kwargs: Any) -> gym.Env:
     return load_reward_plugin(name).wrap(env, **kwargs)
 
 
+def load_model_file(path: Any) -> tuple[str, RewardModel]:
+    """``(plugin name, model)`` of a model file written by any plugin's ``save``: each plugin with a model
+    class reads it in turn (each refuses another plugin's format), so a third party's files load too."""
+    from pathlib import Path
+
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"no reward model at {path}; fit one with `stagegym rewards fit NAME --data DEMOS.h5 --out {path}`.")
+    refusals = []
+    for name in available_rewards():
+        try:
+            plugin = load_reward_plugin(name)
+        except (KeyError, ImportError, plugins.PluginError):
+            continue
+        if plugin.model is None:
+            continue
+        try:
+            return name, plugin.model.load(path)
+        except ValueError as exc:  # each plugin's ModelFileError is a ValueError
+            refusals.append(f"{name}: {exc}")
+    from stagegym.wrappers.model_file import ModelFileError
+
+    raise ModelFileError(f"{path} is not a model file any reward plugin reads:\n  " + "\n  ".join(refusals))
+
+
 __all__ = [
     "ENTRY_POINT_GROUP",
     "EnvReward",
@@ -262,6 +287,7 @@ __all__ = [
     "available_rewards",
     "dense",
     "find_reward_wrapper",
+    "load_model_file",
     "load_reward_plugin",
     "make_reward",
     "observation_keys",

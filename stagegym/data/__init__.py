@@ -20,6 +20,8 @@ from stagegym.data.dataset import (
     Frames,
     Transitions,
     load,
+    read_seed_ranges,
+    seed_ranges,
 )
 from stagegym.data.instructions import InstructionSet, instruction_images
 
@@ -38,6 +40,8 @@ __all__ = [
     "Transitions",
     "collect",
     "instruction_images",
+    "read_seed_ranges",
+    "seed_ranges",
     "load",
     "negative_plan",
     "record_rollouts",

@@ -78,6 +78,7 @@ def collect(
     max_steps: int | None = None,
     env_kwargs: dict[str, Any] | None = None,
     overwrite: bool = False,
+    exclude_seeds: Sequence[Sequence[int]] | None = None,
     progress: bool = True,
     on_episode: Callable[[int, Episode], None] | None = None,
 ) -> CollectStats:
@@ -99,6 +100,9 @@ def collect(
             never succeed, so they run to this cap: lowering it makes small datasets quicker to record.
         env_kwargs: further kwargs of ``gym.make`` (JSON-serialisable; stored in the file).
         overwrite: replace ``out`` if it exists.
+        exclude_seeds: seed ranges ``[[lo, hi], ...]`` this collection must not use (a training set's,
+            :func:`~stagegym.data.dataset.read_seed_ranges`): refused before anything is recorded if the
+            seeds it may use (``seed`` up to one per planned episode plus ``max_tries`` retries) overlap.
         progress: show a progress bar.
         on_episode: called with ``(position, episode)`` after each episode is written and flushed.
     """
@@ -124,6 +128,13 @@ def collect(
     limit = env.spec.max_episode_steps if env.spec is not None and env.spec.max_episode_steps else task.max_episode_steps
     max_steps = int(min(limit, max_steps) if max_steps else limit)
     max_tries = max_tries if max_tries is not None else 3 * max(episodes, 1)
+    last_seed = seed + len(plan) + (max_tries if successful_only else 0) - 1
+    for lo, hi in exclude_seeds or ():
+        if lo <= last_seed and seed <= hi:
+            raise ValueError(
+                f"seeds {seed}-{last_seed} (one per episode plus retries) overlap the excluded seeds {lo}-{hi}: held-out data "
+                f"must not reuse training seeds; start at --seed {hi + 1} or above."
+            )
 
     meta = DatasetMeta(
         env_id=task.env_id,
@@ -270,7 +281,7 @@ def _record(
         mistake = kind.split(":", 1)[1] if kind.startswith("mistake:") else None
         expert = base.expert(noise=noise, mistake=mistake, seed=seed)
         policy = expert.act
-    cols: dict[str, list] = {k: [] for k in ("pixels", "depth", "state", "stage", "terminal", "stages_done")}
+    cols: dict[str, list] = {k: [] for k in ("pixels", "depth", "state", "stage", "terminal", "stages_done", "potential")}
     steps: dict[str, list] = {k: [] for k in ("actions", "rewards", "terminations", "truncations", "stage_completed")}
 
     def keep(o, inf) -> None:
@@ -281,6 +292,7 @@ def _record(
         cols["stage"].append(inf["stage"])
         cols["terminal"].append(inf["is_success"])
         cols["stages_done"].append(inf["stages_done"])
+        cols["potential"].append(base.potential)
 
     keep(obs, info)
     for _ in range(max_steps):
@@ -313,6 +325,7 @@ def _record(
         terminal=np.asarray(cols["terminal"], dtype=bool),
         stage_completed=np.asarray(steps["stage_completed"], dtype=np.int64),
         stages_done=np.stack(cols["stages_done"]).astype(bool),
+        potential=np.asarray(cols["potential"], dtype=np.float64),
     )
 
 

@@ -18,6 +18,8 @@ Layout (``FORMAT = "stagegym-demos"``, ``FORMAT_VERSION = 1``)::
         infos/terminal        (T+1,) bool              is_success at that observation
         infos/stage_completed (T,) int16               stage completed by each step, else -1
         infos/stages_done     (T+1, num_stages) bool
+        infos/potential       (T+1,) float32           the simulator's potential Phi at that observation
+                                                       (optional: files recorded before it lack it)
 
 Inside an episode group the names are Minari's (``observations`` with one dataset per key of a Dict
 observation, ``actions``, ``rewards``, ``terminations``, ``truncations``, ``infos``), so a reader
@@ -47,6 +49,17 @@ import numpy as np
 
 FORMAT = "stagegym-demos"
 FORMAT_VERSION = 1
+
+
+def seed_ranges(seeds: Sequence[int]) -> list[list[int]]:
+    """Sorted, merged inclusive ranges ``[[lo, hi], ...]`` of a set of seeds (what files record)."""
+    out: list[list[int]] = []
+    for s in sorted({int(x) for x in seeds}):
+        if out and s == out[-1][1] + 1:
+            out[-1][1] = s
+        else:
+            out.append([s, s])
+    return out
 
 
 class DatasetError(ValueError):
@@ -157,11 +170,12 @@ class Episode:
     stage_completed: np.ndarray
     stages_done: np.ndarray
     noise: float = 0.0
+    potential: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         t = len(self.actions)
         per_obs = {"stage": self.stage, "terminal": self.terminal, "stages_done": self.stages_done}
-        for name in ("pixels", "depth", "state"):
+        for name in ("pixels", "depth", "state", "potential"):
             if getattr(self, name) is not None:
                 per_obs[name] = getattr(self, name)
         for name, arr in per_obs.items():
@@ -303,6 +317,12 @@ class Dataset:
     def total_frames(self) -> int:
         return sum(ep.num_frames for ep in self.episodes)
 
+    @property
+    def seed_ranges(self) -> list[list[int]]:
+        """The seeds its episodes were reset with, as merged inclusive ranges ``[[lo, hi], ...]``: what a
+        model fitted on it records, so evaluation can refuse data that is not held out."""
+        return seed_ranges([ep.seed for ep in self.episodes])
+
     def kinds(self) -> dict[str, int]:
         out: dict[str, int] = {}
         for ep in self.episodes:
@@ -407,6 +427,8 @@ class DatasetWriter:
         infos.create_dataset("terminal", data=ep.terminal.astype(bool))
         infos.create_dataset("stage_completed", data=ep.stage_completed.astype(np.int16))
         infos.create_dataset("stages_done", data=ep.stages_done.astype(bool))
+        if ep.potential is not None:
+            infos.create_dataset("potential", data=ep.potential.astype(np.float32))
         self.num_episodes += 1
         self.total_steps += ep.num_steps
         self._file.attrs["num_episodes"] = self.num_episodes
@@ -420,6 +442,14 @@ class DatasetWriter:
         if self._file:
             self._file.attrs["complete"] = bool(complete)
             self._file.close()
+
+
+def read_seed_ranges(path: str | Path) -> list[list[int]]:
+    """The seed ranges of a demonstrations file's episodes from their attributes alone (no arrays read)."""
+    ds = load(path, episodes=[], load_state=False)  # checks the file and its metadata
+    del ds
+    with _h5py().File(Path(path), "r") as f:
+        return seed_ranges([int(g.attrs["seed"]) for g in f["episodes"].values()])
 
 
 def load(
@@ -507,4 +537,5 @@ def _read_episode(g, load_state: bool) -> Episode:
         terminal=infos["terminal"][()].astype(bool),
         stage_completed=infos["stage_completed"][()].astype(np.int64),
         stages_done=infos["stages_done"][()].astype(bool),
+        potential=infos["potential"][()].astype(np.float64) if "potential" in infos else None,
     )

@@ -394,9 +394,13 @@ def test_cli_fit_eval_table(data_path, tmp_path, ds):
     res = runner.invoke(root, ["rewards", "fit", "stage-terminal", "--data", str(data_path), "--feature", "sift", "--out", str(out)])
     assert res.exit_code == 2 and "unknown feature 'sift'" in res.output
     plot, js = tmp_path / "m.png", tmp_path / "m.json"
-    res = runner.invoke(root, ["rewards", "eval", str(out), "--data", str(data_path), "--repeats", "1", "--plot", str(plot), "--json", str(js)])
+    # the paper's protocol cross-validates on the training data itself: in-sample by design, so allowed explicitly
+    args = ["rewards", "eval", str(out), "--data", str(data_path), "--cv", "--repeats", "1", "--ladder-noise", "", "--plot", str(plot), "--json", str(js)]
+    res = runner.invoke(root, args)
+    assert res.exit_code == 2 and "not held-out data" in " ".join(res.output.replace("│", " ").split())
+    res = runner.invoke(root, [*args, "--allow-overlap"])
     assert res.exit_code == 0, res.output
-    assert "stage accuracy (test, per frame)" in res.output and "stage confusion" in res.output
+    assert "in-sample" in res.output and "stage accuracy (test, per frame)" in res.output and "stage confusion" in res.output
     assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     doc = json.loads(js.read_text())
     assert doc["cv"]["folds"] == 2 and 0 <= doc["cv"]["stage_acc"]["mean"] <= 1

@@ -76,6 +76,11 @@ class StageTerminalModel(RewardModel):
     def env_kwargs(self) -> dict[str, Any]:
         return required_env_kwargs(self.meta, self.obs_keys)
 
+    @property
+    def train_seeds(self) -> list[list[int]] | None:
+        seeds = self.meta.get("train_seeds")
+        return [list(map(int, r)) for r in seeds] if seeds else None
+
     # ------------------------------------------------------------------ fitting
     def fit(self, dataset: Any, *, base_features: np.ndarray | None = None, feature_fitted: bool = False) -> StageTerminalModel:
         """Fit on a :class:`stagegym.data.Dataset` (or a path to one).
@@ -100,6 +105,7 @@ class StageTerminalModel(RewardModel):
         self.meta = {
             "env_id": ds.meta.env_id, "width": ds.meta.width, "height": ds.meta.height, "camera": ds.meta.camera,
             "stage_names": list(ds.meta.stage_names), "env_kwargs": ds.meta.env_kwargs,
+            "train_seeds": ds.seed_ranges,  # evaluation refuses data from these seeds (not held out)
         }  # fmt: skip
         self.num_stages = s = ds.meta.num_stages
         frames = ds.frames(keys=self.obs_keys)
