@@ -63,3 +63,225 @@ def test_play_rejects_bad_options_with_a_message_and_exit_2(args, match):
     assert result.exit_code == 2, result.output
     assert match in " ".join(result.output.split()) and "Traceback" not in result.output
     assert not isinstance(result.exception, (ValueError, TypeError))
+
+
+# ---------------------------------------------------------------------------------------------- model files
+import json  # noqa: E402
+import tracemalloc  # noqa: E402
+import zipfile  # noqa: E402
+
+from stagegym.wrappers.model_file import LIMITS, ModelFileError, check_zip_bytes  # noqa: E402
+
+PUSH = "stagegym/PushBall-v0"
+
+
+@pytest.fixture(scope="module")
+def st_model_path(tmp_path_factory):
+    """A small fitted stage-terminal model (HOG + random forest) on Push a Ball, saved."""
+    from stagegym.data import collect
+    from stagegym.wrappers.stage_terminal import StageTerminalModel
+
+    root = tmp_path_factory.mktemp("hostile")
+    collect(PUSH, 3, 2, root / "push.h5", seed=30, max_steps=60, progress=False)
+    path = root / "model.zip"
+    StageTerminalModel(feature="hog", classifier="rf", rf_trees=10).fit(root / "push.h5").save(path)
+    return path
+
+
+def _members(path) -> dict[str, bytes]:
+    with zipfile.ZipFile(path) as z:
+        return {n: z.read(n) for n in z.namelist()}
+
+
+def _rewrite(src, dst, *, doc=None, **members: bytes):
+    """A copy of the model file ``src`` with ``model.json`` replaced by ``doc`` and members replaced."""
+    parts = {**_members(src), **members}
+    if doc is not None:
+        parts["model.json"] = json.dumps(doc).encode()
+    with zipfile.ZipFile(dst, "w", compression=zipfile.ZIP_DEFLATED) as z:
+        for name, data in parts.items():
+            z.writestr(name, data)
+    return dst
+
+
+def _load_st(path):
+    from stagegym.wrappers.stage_terminal import StageTerminalModel
+
+    return StageTerminalModel.load(path)
+
+
+def test_a_zip_bomb_is_refused_before_it_is_read(tmp_path):
+    """A model.json of 64 MiB of zeros deflates to ~64 KB; the file is refused from the zip's directory,
+    with almost no memory used (a 1.5 GiB one took 3.2 GB to load before)."""
+    bomb = tmp_path / "bomb.zip"
+    with zipfile.ZipFile(bomb, "w", compression=zipfile.ZIP_DEFLATED) as z:
+        with z.open("model.json", "w") as fh:
+            for _ in range(64):
+                fh.write(bytes(2**20))
+        z.writestr("arrays.safetensors", b"")
+        z.writestr("stage.skops", b"")
+    assert bomb.stat().st_size < 2**20
+    tracemalloc.start()
+    with pytest.raises(ModelFileError, match="model.json is 67108864 bytes uncompressed, over the cap"):
+        _load_st(bomb)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert peak < 8 * 2**20, peak
+
+
+def test_a_header_that_lies_about_a_size_gets_no_more_bytes_through(tmp_path):
+    """The directory says model.json is 100 bytes; it inflates to 64 MiB. The bounded read stops at the
+    claimed size and the file is refused as forged, again without reading the 64 MiB."""
+    forged = tmp_path / "forged.zip"
+    with zipfile.ZipFile(forged, "w", compression=zipfile.ZIP_DEFLATED) as z:
+        z.writestr("model.json", bytes(64 * 2**20))
+        z.writestr("arrays.safetensors", b"")
+        z.writestr("stage.skops", b"")
+    data = bytearray(forged.read_bytes())
+    for sig, offset in ((b"PK\x03\x04", 22), (b"PK\x01\x02", 24)):  # uncompressed size: local header, central directory
+        at = data.index(sig)
+        data[at + offset : at + offset + 4] = (100).to_bytes(4, "little")
+    forged.write_bytes(bytes(data))
+    tracemalloc.start()
+    with pytest.raises(ModelFileError, match="forged or damaged|damaged or not a model file"):
+        _load_st(forged)
+    assert tracemalloc.get_traced_memory()[1] < 8 * 2**20
+    tracemalloc.stop()
+
+
+def test_a_nested_skops_zip_is_capped_too(st_model_path, tmp_path):
+    inner = bytearray(_members(st_model_path)["stage.skops"])
+    at = inner.index(b"PK\x01\x02")
+    inner[at + 24 : at + 28] = (2**31).to_bytes(4, "little")  # one entry claims 2 GiB
+    with pytest.raises(ModelFileError, match="over the cap"):
+        check_zip_bytes(bytes(inner), "stage.skops")
+    with pytest.raises(ModelFileError, match="stage.skops.*over the cap"):
+        _load_st(_rewrite(st_model_path, tmp_path / "skops.zip", **{"stage.skops": bytes(inner)}))
+    assert LIMITS.member_bytes <= LIMITS.total_bytes
+
+
+@pytest.mark.parametrize("path", ["/dev/zero", "/dev/full"])
+def test_a_device_is_not_a_model_file(path):
+    with pytest.raises(ModelFileError, match="not a regular file"):
+        _load_st(path)
+
+
+def _doc(path) -> dict:
+    return json.loads(_members(path)["model.json"])
+
+
+@pytest.mark.parametrize(
+    "change,field",
+    [
+        (lambda d: {**d, "config": []}, r"model.json.config must be an object"),
+        (lambda d: {**d, "version": None}, r"'version' must be a positive int"),
+        (lambda d: {**d, "version": "1"}, r"'version' must be a positive int"),
+        (lambda d: {**d, "num_stages": "3"}, r"model.json.num_stages must be an int"),
+        (lambda d: {k: v for k, v in d.items() if k != "meta"}, r"model.json lacks the fields \['meta'\]"),
+        (lambda d: {**d, "config": {**d["config"], "smoothing": "3"}}, r"model.json.config.smoothing must be an int"),
+        (lambda d: [d], r"model.json must hold a JSON object, not a list"),
+        (lambda d: {**d, "meta": {**d["meta"], "width": 64.5}}, r"model.json.meta.width must be an int"),
+        (lambda d: {**d, "feature": {"name": "hog", "kwargs": []}}, r"model.json.feature.kwargs must be an object"),
+    ],
+)
+def test_model_json_of_the_wrong_types_names_the_field(st_model_path, tmp_path, change, field):
+    with pytest.raises(ModelFileError, match=field):
+        _load_st(_rewrite(st_model_path, tmp_path / "typed.zip", doc=change(_doc(st_model_path))))
+
+
+def test_a_bad_model_file_is_a_message_not_a_traceback_in_the_cli(st_model_path, tmp_path):
+    from stagegym.rewards_cli import app as rewards_app
+
+    bad = _rewrite(st_model_path, tmp_path / "bad.zip", doc={**_doc(st_model_path), "num_stages": "3"})
+    result = runner.invoke(rewards_app, ["eval", str(bad), "--data", str(tmp_path / "none.h5")])
+    assert result.exit_code == 2 and "num_stages must be an int" in " ".join(result.output.split())
+    assert not isinstance(result.exception, (AttributeError, TypeError, KeyError))
+
+
+def test_recorded_counts_must_match_the_arrays_and_estimators(st_model_path, tmp_path):
+    doc = _doc(st_model_path)
+    with pytest.raises(ModelFileError, match="num_stages is 99 but meta.stage_names lists 3"):
+        _load_st(_rewrite(st_model_path, tmp_path / "s99.zip", doc={**doc, "num_stages": 99}))
+    names = [f"stage {i}" for i in range(9)]  # counts that agree with each other, not with the arrays
+    with pytest.raises(ModelFileError, match=r"perceptual.mean must be finite of shape .*\(9, "):
+        _load_st(_rewrite(st_model_path, tmp_path / "n9.zip", doc={**doc, "num_stages": 9, "meta": {**doc["meta"], "stage_names": names}}))
+    # a HOG with other cells gives another feature size than the classifier was fitted on
+    feature = {"name": "hog", "kwargs": {**doc["feature"]["kwargs"], "pixels_per_cell": [16, 16]}}
+    with pytest.raises(ModelFileError, match=r"\(num_stages, stage features\) = \(3, 324\), got \(3, 1764\)"):
+        _load_st(_rewrite(st_model_path, tmp_path / "dim.zip", doc={**doc, "feature": feature, "config": {**doc["config"], "feature_kwargs": feature["kwargs"]}}))
+    with pytest.raises(ModelFileError, match="config.terminal is 'rf' but the file lacks terminal.skops"):
+        parts = _members(st_model_path)
+        del parts["terminal.skops"]
+        path = tmp_path / "noterm.zip"
+        with zipfile.ZipFile(path, "w") as z:
+            for name, data in parts.items():
+                z.writestr(name, data)
+        _load_st(path)
+    assert _load_st(st_model_path).num_stages == 3
+
+
+class _Tripwire:
+    """A 'feature' a hostile model file could name as module:attr: building it records the call."""
+
+    called = False
+
+    def __init__(self, **kwargs) -> None:
+        _Tripwire.called = True
+
+
+def test_a_model_file_names_registered_features_only_and_holds_no_paths(st_model_path, tmp_path):
+    doc = _doc(st_model_path)
+    hostile = {"name": "tests.test_hardening:_Tripwire", "kwargs": {}}
+    for where in ("feature", "config"):
+        changed = {**doc, "feature": hostile} if where == "feature" else {**doc, "config": {**doc["config"], "feature": hostile["name"]}}
+        with pytest.raises(ModelFileError, match="not a registered feature"):
+            _load_st(_rewrite(st_model_path, tmp_path / f"import-{where}.zip", doc=changed))
+    assert not _Tripwire.called, "a name in a model file was imported and called"
+    # a CNN pointed at weights elsewhere is refused on load, not on first use
+    cnn = {"name": "cnn", "kwargs": {"weights": "/elsewhere/weights.pt"}}
+    outside = {**doc, "feature": cnn, "config": {**doc["config"], "feature": "cnn", "feature_kwargs": cnn["kwargs"]}}
+    with pytest.raises(ModelFileError, match="files outside the model file.*self-contained"):
+        _load_st(_rewrite(st_model_path, tmp_path / "cnn.zip", doc=outside))
+
+
+def test_saving_a_model_that_reads_files_elsewhere_is_refused(st_model_path, tmp_path):
+    from stagegym.wrappers.features.cnn import CNNFeature
+
+    model = _load_st(st_model_path)
+    model.feature = CNNFeature(weights=str(tmp_path / "w.safetensors"))
+    with pytest.raises(ValueError, match="self-contained.*cannot be saved"):
+        model.save(tmp_path / "out.zip")
+
+
+def test_the_camera_is_part_of_the_model_and_checked(st_model_path, tmp_path):
+    """A model whose file records no camera (the env's default) still refuses the wrist camera."""
+    from stagegym.wrappers import make_reward
+    from stagegym.wrappers.stage_terminal import plugin
+
+    doc = _doc(st_model_path)
+    assert doc["meta"]["camera"] == "desk_cam"
+    no_camera = _rewrite(st_model_path, tmp_path / "nocam.zip", doc={**doc, "meta": {**doc["meta"], "camera": None}})
+    assert plugin.required_env_kwargs(model_path=no_camera)["camera"] == "desk_cam"
+    for path in (st_model_path, no_camera):
+        with pytest.raises(ValueError, match="needs camera='desk_cam', the env has camera='yumi/wrist_cam'"):
+            make_reward("stage-terminal", gym.make(PUSH, obs_mode="pixels", camera="yumi/wrist_cam"), model_path=path)
+    make_reward("stage-terminal", gym.make(PUSH, obs_mode="pixels"), model_path=no_camera).close()
+
+
+def test_the_tcn_reward_file_goes_through_the_same_reader(tmp_path):
+    from stagegym.wrappers.tcn import TCNRewardModel, tcn_env_kwargs
+
+    path = tmp_path / "tcn.zip"
+    with zipfile.ZipFile(path, "w") as z:
+        z.writestr("model.json", json.dumps({"format": "stagegym-tcn-reward", "version": 2, "config": {}, "horizon": "40",
+                                             "fitted_on": {"env_id": PUSH, "width": 64, "height": 64, "camera": None}}))
+        z.writestr("arrays.safetensors", b"")
+    for load in (TCNRewardModel.load, tcn_env_kwargs):
+        with pytest.raises(ModelFileError, match="model.json.horizon must be an int"):
+            load(path)
+    with zipfile.ZipFile(path, "a") as z:
+        z.writestr("payload.py", b"import os")
+    with pytest.raises(ModelFileError, match=r"members \['payload.py'\] that a stagegym-tcn-reward file never holds"):
+        TCNRewardModel.load(path)
+    with pytest.raises(ModelFileError, match="not a regular file"):
+        TCNRewardModel.load("/dev/zero")

@@ -93,9 +93,18 @@ def _check_directory(infos: list[zipfile.ZipInfo], where: str, limits: ZipLimits
 
 
 def _bounded_read(z: zipfile.ZipFile, info: zipfile.ZipInfo, cap: int, where: str) -> bytes:
-    """The member's bytes, reading at most ``cap + 1`` of them whatever its header claims."""
+    """The member's bytes, reading at most one more than its header claims (and than ``cap``), in
+    chunks, so neither a lying header nor the decompressor can make it hold more."""
+    limit = min(info.file_size, cap) + 1
+    chunks, size = [], 0
     with z.open(info) as fh:
-        data = fh.read(cap + 1)
+        while size < limit:
+            chunk = fh.read(min(limit - size, 2**20))
+            if not chunk:
+                break
+            chunks.append(chunk)
+            size += len(chunk)
+    data = b"".join(chunks)
     if len(data) > cap or len(data) != info.file_size:
         raise ModelFileError(
             f"{where}: member {info.filename} holds more or fewer bytes than its header says ({info.file_size}); the file is forged or damaged."
@@ -141,7 +150,13 @@ def read_model_zip(
     where = str(path)
     allowed = {"model.json", *required, *optional}
     try:
-        with zipfile.ZipFile(path) as z:
+        z = zipfile.ZipFile(path)
+    except zipfile.BadZipFile as exc:
+        raise ModelFileError(f"{where} is not a {fmt} file (not a zip: corrupt, truncated or another format); {refit}.") from exc
+    except OSError as exc:
+        raise _damaged(where, exc, refit) from exc
+    try:
+        with z:
             infos = z.infolist()
             names = {i.filename for i in infos}
             unknown = sorted(names - allowed)
@@ -157,9 +172,7 @@ def read_model_zip(
             members = {m: _bounded_read(z, by_name[m], limits.member_bytes, where) for m in wanted}
     except ModelFileError:
         raise
-    except zipfile.BadZipFile as exc:
-        raise ModelFileError(f"{where} is not a {fmt} file (not a zip: corrupt, truncated or another format); {refit}.") from exc
-    except Exception as exc:  # noqa: BLE001 - zlib errors, unsupported compression or encryption of a forged file
+    except Exception as exc:  # noqa: BLE001 - CRC and zlib errors, unsupported compression or encryption of a forged file
         raise _damaged(where, exc, refit) from exc
     doc = parse_json(raw_doc, f"{where}: model.json")
     found = doc.get("format")

@@ -39,6 +39,8 @@ class Feature(ABC):
     stack: int = 1
     #: rows per batch in :meth:`transform_sequence`
     batch_size: int = 256
+    #: constructor kwargs that name files to read (a model file refuses them: it must be self-contained)
+    file_kwargs: ClassVar[tuple[str, ...]] = ()
 
     def fit(self, obs: Obs, labels: np.ndarray | None = None, episodes: np.ndarray | None = None) -> Feature:
         """Learn from training frames (no-op unless :attr:`trainable`)."""

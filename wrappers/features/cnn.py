@@ -91,6 +91,7 @@ class CNNFeature(Feature):
     """
 
     name: ClassVar[str] = "cnn"
+    file_kwargs: ClassVar[tuple[str, ...]] = ("weights",)
 
     def __init__(
         self,
@@ -103,6 +104,8 @@ class CNNFeature(Feature):
         self.input_size = int(input_size)
         if not 32 <= self.input_size <= 512:
             raise ValueError(f"input_size must be in [32, 512], got {input_size}")
+        if weights is None and model_name != "efficientnet-lite0":  # checked now, not at the first frame
+            raise ValueError(f"only efficientnet-lite0 weights are bundled; pass weights=PATH for {model_name}.")
         self.model_name = model_name
         self.batch_size = int(batch_size)
         self._net = None

@@ -47,11 +47,13 @@ class HOGFeature(Feature):
     ) -> None:
         if block_norm not in BLOCK_NORMS:
             raise ValueError(f"block_norm={block_norm!r} is not one of {BLOCK_NORMS}")
-        if orientations < 1:
-            raise ValueError(f"orientations must be >= 1, got {orientations}")
+        if not 1 <= orientations <= 360:
+            raise ValueError(f"orientations must be in 1-360, got {orientations}")
         self.orientations = int(orientations)
         self.pixels_per_cell = (int(pixels_per_cell[0]), int(pixels_per_cell[1]))
         self.cells_per_block = (int(cells_per_block[0]), int(cells_per_block[1]))
+        if min(self.pixels_per_cell + self.cells_per_block) < 1:
+            raise ValueError(f"pixels_per_cell and cells_per_block must be >= 1, got {pixels_per_cell}, {cells_per_block}")
         self.block_norm = block_norm
         self.gray = bool(gray)
         self.eps = float(eps)

@@ -127,10 +127,11 @@ class TCNFeature(Feature):
         seed: int = 0,
         max_seconds: float | None = None,
     ) -> None:
-        if stack < 1 or size < 16 or dim < 2 or window < 1 or margin < 0 or not 0.0 <= cross_episode <= 1.0:
+        # upper bounds too: a model file's settings build the network before its weights are checked
+        if not (1 <= stack <= 32 and 16 <= size <= 512 and 2 <= dim <= 4096) or window < 1 or margin < 0 or not 0.0 <= cross_episode <= 1.0:
             raise ValueError(
                 f"bad TCN settings: stack={stack}, size={size}, dim={dim}, window={window}, margin={margin}, "
-                f"cross_episode={cross_episode} (need stack >= 1, size >= 16, dim >= 2, window >= 1, margin >= 0, "
+                f"cross_episode={cross_episode} (need stack in 1-32, size in 16-512, dim in 2-4096, window >= 1, margin >= 0, "
                 "cross_episode in [0, 1])"
             )
         self.stack = int(stack)

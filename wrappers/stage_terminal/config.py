@@ -3,10 +3,11 @@ the model file's format constants and :class:`ModelFileError`."""
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 from stagegym.wrappers.features import make_feature
+from stagegym.wrappers.model_file import ModelFileError  # the one error of every model file, re-exported here
 
 MODEL_FORMAT = "stagegym-stage-terminal"
 MODEL_VERSION = 1
@@ -24,10 +25,6 @@ TRUSTED_SKLEARN_TYPES = (
 )
 #: default number of features kept per class by z-score selection, per feature (None: keep all)
 DEFAULT_SELECT_K: dict[str, int | None] = {"cnn": 200, "hog": None, "depth": None, "tcn": None}
-
-
-class ModelFileError(ValueError):
-    """A reward model file that is missing, corrupt, or not a stage-terminal model."""
 
 
 @dataclass
@@ -117,6 +114,9 @@ class StageTerminalConfig:
         return asdict(self)
 
     @classmethod
-    def from_json(cls, data: dict[str, Any]) -> StageTerminalConfig:
-        known = {f.name for f in fields(cls)}
-        return cls(**{k: v for k, v in data.items() if k in known})
+    def from_json(cls, data: Any, where: str = "config") -> StageTerminalConfig:
+        """A config read from a model file: the feature name checked against the registered features
+        before anything is built from it, every field's type checked (a ModelFileError naming the field)."""
+        from stagegym.wrappers.stage_terminal.document import config_from_json
+
+        return config_from_json(data, where)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -11,7 +12,7 @@ from stagegym.contracts import RewardPlugin
 from stagegym.wrappers.base import LearnedReward
 from stagegym.wrappers.stage_terminal.config import StageTerminalConfig
 from stagegym.wrappers.features import feature_class
-from stagegym.wrappers.stage_terminal.files import read_document
+from stagegym.wrappers.stage_terminal.document import read_document
 from stagegym.wrappers.stage_terminal.model import StageTerminalModel, required_env_kwargs
 
 
@@ -47,10 +48,11 @@ def stage_terminal_env_kwargs(model_path: str | Path | None = None, **options: A
     ``model.json`` alone: the bench asks for them per run, so the estimators are not loaded here."""
     del options  # scoring options do not change what the model reads
     doc = read_document(_need_path(model_path))
-    keys = set(feature_class(doc["feature"]["name"]).inputs)
-    if doc["config"].get("terminal") == "siamese":
+    keys = set(feature_class(doc.feature.name).inputs)
+    if doc.config.get("terminal") == "siamese":
         keys.add("pixels")
-    return required_env_kwargs(doc["meta"], sorted(keys))
+    meta = {**asdict(doc.meta), **doc.meta.image_kwargs()}  # a camera recorded as None is the env's default, by name
+    return required_env_kwargs(meta, sorted(keys))
 
 
 plugin = RewardPlugin(
