@@ -43,6 +43,9 @@ def check_value(value: Any, hint: Any, where: str, error: type[ValueError] = Sch
     if hint is Any:
         return value
     if origin in (typing.Union, types.UnionType):
+        others = [a for a in args if a is not type(None)]
+        if value is not None and len(others) == 1:  # X | None given a value: X's own, more precise, error
+            return check_value(value, others[0], where, error)
         for option in args:
             try:
                 return check_value(value, option, where, error)

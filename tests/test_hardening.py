@@ -285,3 +285,169 @@ def test_the_tcn_reward_file_goes_through_the_same_reader(tmp_path):
         TCNRewardModel.load(path)
     with pytest.raises(ModelFileError, match="not a regular file"):
         TCNRewardModel.load("/dev/zero")
+
+
+# ---------------------------------------------------------------------------------------------- bench records
+import errno  # noqa: E402
+import os  # noqa: E402
+import signal  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+import warnings  # noqa: E402
+
+from stagegym.bench.store import InvalidRecordWarning, append_record, lock_path, read_records  # noqa: E402
+from stagegym.bench_cli import app as bench_app  # noqa: E402
+from tests.bench.test_report import PUSH as REPORT_PUSH  # noqa: E402
+from tests.bench.test_report import record as report_record  # noqa: E402
+
+
+def _bench_args(out, *extra: str) -> list[str]:
+    return ["bench", "--env", "PushBall", "--reward", "dense", "--agent", "random", "--seeds", "0", "--episodes", "1",
+            "--workers", "0", "--out", str(out), "--no-report", "--no-logs", "--quiet", *extra]  # fmt: skip
+
+
+def _flat(output: str) -> str:
+    return " ".join(output.split())
+
+
+def test_a_second_bench_on_one_results_file_refuses_and_a_killed_one_leaves_no_lock(tmp_path):
+    out = tmp_path / "results.jsonl"
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import sys, time; from stagegym.bench.store import ResultsLock; "
+         "ResultsLock(sys.argv[1]).acquire(); print('held', flush=True); time.sleep(120)", str(out)],
+        stdout=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        result = runner.invoke(bench_app, _bench_args(out))
+        assert result.exit_code == 1, result.output
+        assert f"another stagegym bench (pid {holder.pid} on" in _flat(result.output) and "Traceback" not in result.output
+        assert not out.exists(), "the refused bench ran nothing"
+    finally:
+        holder.send_signal(signal.SIGKILL)
+        holder.wait()
+    # the kernel dropped the killed holder's lock: the next bench runs
+    result = runner.invoke(bench_app, _bench_args(out))
+    assert result.exit_code == 0, result.output
+    assert len(read_records(out)) == 1 and lock_path(out).exists()
+
+
+def _valid_and_bad_lines(path) -> None:
+    append_record(path, report_record(REPORT_PUSH, "expert", "dense", 0, [1.0, 1.0, 1.0]))
+    with open(path, "a") as fh:
+        fh.write('{"status":"ok","key":"bogus"}\n')
+        bad_metrics = report_record(REPORT_PUSH, "expert", "dense", 1, [1.0, 1.0, 1.0])
+        bad_metrics["metrics"] = {k: str(v) for k, v in bad_metrics["metrics"].items()}
+        fh.write(json.dumps(bad_metrics) + "\n")
+        fh.write("[1, 2, 3]\n")
+
+
+def test_records_of_the_wrong_schema_are_skipped_with_a_warning_naming_the_line(tmp_path):
+    from stagegym.bench.report import write_report
+
+    path = tmp_path / "results.jsonl"
+    _valid_and_bad_lines(path)
+    with pytest.warns(InvalidRecordWarning) as caught:
+        records = read_records(path)
+    assert [r["run"]["seed"] for r in records] == [0]
+    messages = [str(w.message) for w in caught]
+    assert any(":2: " in m and "lacks the fields ['run']" in m for m in messages)
+    assert any(":3: " in m and "record.metrics.success must be a finite number" in m for m in messages)
+    assert any(":4: " in m and "must be an object" in m for m in messages)
+    with pytest.warns(InvalidRecordWarning):
+        rep = write_report(path, tmp_path / "report", reps=50)
+    assert rep.n_ok == 1
+    # the bench resumes past them too (and records its own run after them)
+    with pytest.warns(InvalidRecordWarning):
+        result = runner.invoke(bench_app, _bench_args(path))
+    assert result.exit_code == 0, result.output
+
+
+def test_report_without_a_valid_record_exits_non_zero(tmp_path):
+    path = tmp_path / "results.jsonl"
+    path.write_text('{"status":"ok","key":"bogus"}\n')
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", InvalidRecordWarning)
+        result = runner.invoke(bench_app, ["report", str(path), "--out", str(tmp_path / "rep")])
+    assert result.exit_code == 1 and "holds no valid record" in _flat(result.output)
+    assert not (tmp_path / "rep").exists(), "no empty report is written"
+
+
+@pytest.mark.parametrize("device", ["/dev/full", "/dev/zero"])
+def test_a_device_as_results_file_is_refused_at_once(tmp_path, device):
+    t0 = time.perf_counter()
+    result = runner.invoke(bench_app, _bench_args(device))
+    assert result.exit_code == 2 and "is not a regular file" in _flat(result.output)
+    result = runner.invoke(bench_app, ["report", device, "--out", str(tmp_path)])
+    assert result.exit_code == 2 and "is not a regular file" in _flat(result.output)
+    assert time.perf_counter() - t0 < 10
+    result = runner.invoke(bench_app, _bench_args(tmp_path / "results.jsonl", "--dry-run"))
+    assert result.exit_code == 0, result.output
+    ro = tmp_path / "ro"
+    ro.mkdir(mode=0o500)
+    if not os.access(ro, os.W_OK):  # root can write anywhere
+        result = runner.invoke(bench_app, _bench_args(ro / "results.jsonl"))
+        assert result.exit_code == 2 and "is not a writable directory" in _flat(result.output)
+
+
+def test_a_full_disk_mid_bench_says_what_happened_and_resume_repairs_it(tmp_path, monkeypatch):
+    out = tmp_path / "results.jsonl"
+    args = _bench_args(out)
+    args[args.index("--seeds") + 1] = "0-2"
+    real_write = os.write
+    calls = {"records": 0}
+
+    def write(fd: int, data: bytes) -> int:
+        if data.startswith(b'{"'):  # a record (the lock file gets "pid ...")
+            calls["records"] += 1
+            if calls["records"] == 2:  # the second record: half of it reaches the disk, then ENOSPC
+                real_write(fd, data[: len(data) // 2])
+                raise OSError(errno.ENOSPC, "No space left on device")
+        return real_write(fd, data)
+
+    monkeypatch.setattr(os, "write", write)
+    result = runner.invoke(bench_app, args)
+    monkeypatch.setattr(os, "write", real_write)
+    text = _flat(result.output)
+    assert result.exit_code == 1 and "Traceback" not in result.output, result.output
+    assert "No space left on device" in text and "intact" in text and "resume repairs the file" in text
+    assert not isinstance(result.exception, OSError)
+    with pytest.warns(UserWarning, match="truncated record"):
+        assert len(read_records(out)) == 1, "the first record is intact, the cut one is not counted"
+    with pytest.warns(UserWarning, match="cut it off"):
+        result = runner.invoke(bench_app, args)
+    assert result.exit_code == 0, result.output
+    records = read_records(out)
+    assert len(records) == 3 and len({r["key"] for r in records}) == 3
+
+
+def test_absurd_grids_are_refused_quickly(tmp_path):
+    t0 = time.perf_counter()
+    result = runner.invoke(bench_app, _bench_args(tmp_path / "r.jsonl", "--dry-run", "--seeds", "0-1000000"))
+    assert result.exit_code == 2 and "more than 10000 seeds" in _flat(result.output)
+    result = runner.invoke(bench_app, [*_bench_args(tmp_path / "r.jsonl", "--dry-run", "--seeds", "0-3000"), "--agent", "expert", "--reward", "sparse"])
+    assert result.exit_code == 2 and "= 12004 runs, more than 10000" in _flat(result.output)
+    assert time.perf_counter() - t0 < 10
+    from stagegym.bench.config import parse_seeds
+
+    t0 = time.perf_counter()
+    assert parse_seeds(["0-9999"]) == list(range(10_000)) and time.perf_counter() - t0 < 1
+
+
+def test_module_path_agents_import_code_only_with_allow_import(tmp_path, monkeypatch):
+    """A grid naming `module:Class` imports that module; without --allow-import nothing is imported."""
+    marker = tmp_path / "imported"
+    (tmp_path / "grid_agent_mod.py").write_text(
+        f"import pathlib\npathlib.Path({str(marker)!r}).write_text('ran')\n"
+        "from stagegym.baselines.reference import RandomAgent as Agent\n"
+    )
+    monkeypatch.syspath_prepend(str(tmp_path))
+    grid = tmp_path / "grid.toml"
+    grid.write_text(f'agent = ["grid_agent_mod:Agent"]\nenv = ["PushBall"]\nreward = ["dense"]\nseeds = [0]\nout = "{tmp_path / "r.jsonl"}"\n')
+    result = runner.invoke(bench_app, ["bench", "--config", str(grid), "--dry-run"])
+    assert result.exit_code == 2 and "--allow-import" in _flat(result.output) and "grid file is code" in _flat(result.output)
+    assert not marker.exists(), "the grid's module was imported without --allow-import"
+    result = runner.invoke(bench_app, ["bench", "--config", str(grid), "--dry-run", "--allow-import"])
+    assert result.exit_code == 0, result.output
+    assert marker.read_text() == "ran"
