@@ -121,11 +121,26 @@ def bench(**kwargs: Any) -> None:
         + (f" x{cfg.workers}" if cfg.backend == "local" else "")
         + f", results -> {cfg.out_path}"
     )
+    from stagegym.bench.learned import needs_preparing, prepare, quality_rows, write_quality
+
+    pairs = needs_preparing(cfg)
     if dry_run:
+        for env, reward in pairs:
+            console.print(f"  prepare  {reward} on {env}: demos, fit and held-out quality (cached in {cfg.cache_dir})")
         todo = {s.key for s in plan.todo}
         for s in plan.runs:
             console.print(f"  {'todo' if s.key in todo else 'done'}  {s.label()}  budget={s.budget} episodes={s.episodes}")
         return
+    if pairs:
+        console.print(f"learned rewards: {len(pairs)} to fit and judge on held-out seeds (cached in {cfg.cache_dir})")
+        try:
+            prepared = prepare(cfg, cache=Path(cfg.cache_dir), demos=cfg.demos, negatives=max(cfg.demos // 2, 1), heldout_demos=cfg.heldout,
+                               heldout_negatives=cfg.heldout, log=console.print)  # fmt: skip
+            plan = plan_bench(cfg, allow_import=allow_import, models={k: v.model_path for k, v in prepared.items()})
+        except (ValueError, RuntimeError) as exc:
+            raise _fail(str(exc)) from None
+        write_quality(prepared, cfg.report_path / "reward_quality.json")
+        _print_rows("Learned rewards on held-out seeds", *quality_rows(prepared))
     try:
         result = run_bench(cfg, plan=plan, console=console, show_progress=not quiet)
     except BenchBusyError as exc:
@@ -179,7 +194,18 @@ def report(
 
 
 # ---------------------------------------------------------------------- helpers
+def _print_rows(title: str, header: list[str], rows: list[list[str]]) -> None:
+    table = Table(title=title)
+    for col in header:
+        table.add_column(col)
+    for row in rows:
+        table.add_row(*row)
+    console.print(table)
+
+
 def _print_table(rep: Any) -> None:
+    if getattr(rep, "quality_rows", None):
+        _print_rows("Learned rewards on held-out seeds", rep.quality_header, rep.quality_rows)
     table = Table(title=f"Performance and comparison ({rep.n_ok} runs" + (f", {rep.n_failed} failed" if rep.n_failed else "") + ")")
     for col in rep.header:
         table.add_column(col, justify="right" if col.startswith("St.") or col == "S. R." else "left")

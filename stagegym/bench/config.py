@@ -93,6 +93,12 @@ class BenchConfig:
     overwrite: bool = field(default=False, metadata=_help("Move an existing --out aside (to *.bak) and run the whole grid again."))
     report: bool = field(default=True, metadata=_help("Write the markdown/PNG report and print the table when the grid is done."))
     logs: bool = field(default=True, metadata=_help("Give each run a log folder (runs/<name>/logs/<run>) for the agent's own logs."))
+    cache_dir: Path = field(
+        default=Path("runs/cache"),
+        metadata=_help("Where the bench keeps the demonstrations and fitted models of learned rewards, named by content hash (a second run reuses them)."),
+    )
+    demos: int = field(default=20, metadata=_help("Learned rewards: expert demonstrations to fit on (plus half as many negatives)."))
+    heldout: int = field(default=8, metadata=_help("Learned rewards: held-out expert episodes (plus as many negatives) to judge them on."))
     bootstrap_reps: int = field(default=2000, metadata=_help("Bootstrap resamples for the report's confidence intervals."))
     env_kwargs: dict[str, Any] = field(default_factory=dict, metadata=_help("gym.make kwargs for every env (TOML only).", cli=False))
     agent_kwargs: dict[str, dict[str, Any]] = field(
@@ -102,7 +108,8 @@ class BenchConfig:
     reward_kwargs: dict[str, dict[str, Any]] = field(
         default_factory=dict,
         metadata=_help(
-            "Reward plugin kwargs by reward name (TOML only), e.g. [reward_kwargs.stage-terminal] model_path = ...",
+            "Reward plugin kwargs by reward name (TOML only), e.g. [reward_kwargs.stage-terminal] model_path = ...; a learned "
+            "reward without model_path is fitted by the bench, with the config in [reward_kwargs.<name>.fit] (e.g. feature = \"depth\").",
             cli=False,
         ),
     )
@@ -348,13 +355,21 @@ class RunSpec:
         return [EVAL_SEED_BASE + 1000 * int(self.seed) + i for i in range(self.episodes)]
 
 
+def _reward_kwargs(cfg: BenchConfig, env: str, reward: str, models: dict[tuple[str, str], Path] | None) -> dict[str, Any]:
+    out = {k: v for k, v in cfg.reward_kwargs.get(reward, {}).items() if k != "fit"}  # fit: how the bench fits it
+    if models and (env, reward) in models:
+        out["model_path"] = str(models[(env, reward)])
+    return out
+
+
 def run_key(key_dict: dict[str, Any]) -> str:
     """Canonical JSON of a run's identity (sorted keys, no spaces): the resume key stored in each record."""
     return json.dumps(key_dict, sort_keys=True, separators=(",", ":"), default=str)
 
 
-def expand(cfg: BenchConfig, *, agents: list[str] | None = None) -> list[RunSpec]:
-    """The grid's runs, env x reward x agent x seed, with per-agent overrides and kwargs applied."""
+def expand(cfg: BenchConfig, *, agents: list[str] | None = None, models: dict[tuple[str, str], Path] | None = None) -> list[RunSpec]:
+    """The grid's runs, env x reward x agent x seed, with per-agent overrides and kwargs applied;
+    ``models`` gives the fitted model file of a learned reward per (env, reward) (its ``model_path``)."""
     specs = []
     for env in cfg.env:
         for reward in cfg.reward:
@@ -374,7 +389,7 @@ def expand(cfg: BenchConfig, *, agents: list[str] | None = None) -> list[RunSpec
                             episodes=int(over.get("episodes", cfg.episodes)),
                             agent_kwargs=dict(kwargs),
                             env_kwargs=dict(cfg.env_kwargs),
-                            reward_kwargs=dict(cfg.reward_kwargs.get(reward, {})),
+                            reward_kwargs=_reward_kwargs(cfg, env, reward, models),
                             budget_extras=dict(over.get("extras", {})),
                         )
                     )

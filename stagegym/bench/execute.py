@@ -6,11 +6,8 @@ What a run measures:
 * per-stage and overall success over ``episodes`` evaluation episodes, from the env's ground truth
   (``info["stages_done"]``, ``info["is_success"]``), each episode on its own unseen seed;
 * mean return of the reward the agent trained with (the plugin's reward);
-* reward quality: Spearman's rho between the per-step plugin reward and the true stage progress
-  ``info["potential"]`` over all evaluation steps (``reward_spearman``), and between the episode's
-  reward-to-date and the potential (``return_spearman``). The first suits rewards that estimate
-  progress (most learned rewards); the second suits shaping and event rewards (``dense`` pays
-  potential *differences*, so its reward-to-date is the potential itself, rho = 1);
+* (the quality of a learned reward itself is judged on held-out demonstrations before the grid runs,
+  :mod:`stagegym.bench.learned`, not from an agent's own evaluation episodes);
 * evaluation env steps/s, training and evaluation wall time, the agent's own ``stats`` and its
   learning ``curve`` if it keeps one.
 
@@ -88,32 +85,22 @@ def evaluate(env: gym.Env, policy: Policy | Callable[[Obs], np.ndarray], seeds: 
 
     ``policy.reset()`` is called after every ``env.reset``, so policies with episodic memory (a
     scripted expert, a planner's warm start) never guess where an episode begins."""
-    from stagegym.bench.metrics import spearman
-
     policy = as_policy(policy)
     n_stages = env.unwrapped.task.num_stages
     episodes: list[dict[str, Any]] = []
-    all_r: list[np.ndarray] = []
-    all_cum: list[np.ndarray] = []
-    all_pot: list[np.ndarray] = []
     steps = 0
     t0 = time.perf_counter()
     for s in seeds:
         obs, info = env.reset(seed=int(s))
         policy.reset()
         rewards: list[float] = []
-        potentials: list[float] = []
         while True:
             obs, reward, terminated, truncated, info = env.step(policy(obs))
             rewards.append(float(reward))
-            potentials.append(float(info["potential"]))
             if terminated or truncated:
                 break
         steps += len(rewards)
         r = np.asarray(rewards)
-        all_r.append(r)
-        all_cum.append(np.cumsum(r))
-        all_pot.append(np.asarray(potentials))
         episodes.append(
             {
                 "seed": int(s),
@@ -129,7 +116,6 @@ def evaluate(env: gym.Env, policy: Policy | Callable[[Obs], np.ndarray], seeds: 
     done = np.array([e["stages_done"] for e in episodes], dtype=bool).reshape(len(episodes), n_stages)
     stage_success = done.mean(axis=0)
     returns = np.array([e["return"] for e in episodes])
-    r_cat, cum_cat, pot_cat = np.concatenate(all_r), np.concatenate(all_cum), np.concatenate(all_pot)
     metrics = {
         "success": float(np.mean([e["success"] for e in episodes])),
         "stage_success": stage_success.tolist(),
@@ -138,8 +124,6 @@ def evaluate(env: gym.Env, policy: Policy | Callable[[Obs], np.ndarray], seeds: 
         "mean_return": float(returns.mean()),
         "std_return": float(returns.std()),
         "mean_length": float(np.mean([e["length"] for e in episodes])),
-        "reward_spearman": spearman(r_cat, pot_cat),
-        "return_spearman": spearman(cum_cat, pot_cat),
         "eval_steps": int(steps),
         "eval_seconds": seconds,
         "eval_steps_per_s": steps / seconds if seconds > 0 else None,

@@ -93,8 +93,6 @@ class Cell:
     success: list[float] = field(default_factory=list)
     stage_mean: list[float] = field(default_factory=list)
     mean_return: list[float] = field(default_factory=list)
-    reward_spearman: list[float] = field(default_factory=list)
-    return_spearman: list[float] = field(default_factory=list)
     steps_per_s: list[float] = field(default_factory=list)
     train_s: list[float] = field(default_factory=list)
     curves: list[list[dict[str, Any]]] = field(default_factory=list)
@@ -147,8 +145,6 @@ def build_cells(records: list[dict[str, Any]]) -> tuple[list[str], list[str], di
         cell.success.append(float(m["success"]))
         cell.stage_mean.append(float(m["stage_mean"]))
         cell.mean_return.append(np.nan if m["mean_return"] is None else float(m["mean_return"]))  # None: a NaN return
-        cell.reward_spearman.append(np.nan if m.get("reward_spearman") is None else float(m["reward_spearman"]))
-        cell.return_spearman.append(np.nan if m.get("return_spearman") is None else float(m["return_spearman"]))
         cell.steps_per_s.append(np.nan if m.get("eval_steps_per_s") is None else float(m["eval_steps_per_s"]))
         cell.train_s.append(float(rec.get("timing", {}).get("train_s", np.nan)))
         if rec.get("curve"):
@@ -165,8 +161,6 @@ class MethodSummary:
     success: Interval
     stage_mean: Interval
     mean_return: float
-    reward_spearman: float
-    return_spearman: float
     steps_per_s: float
     train_s: float
     note: str = ""
@@ -197,8 +191,6 @@ def summarize_methods(methods: list[str], envs: list[str], cells: dict[tuple[str
                 success=estimates[0],
                 stage_mean=estimates[1],
                 mean_return=pooled("mean_return"),
-                reward_spearman=pooled("reward_spearman"),
-                return_spearman=pooled("return_spearman"),
                 steps_per_s=pooled("steps_per_s"),
                 train_s=pooled("train_s"),
                 note=note,

@@ -1,5 +1,5 @@
-"""Statistics of the benchmark: Spearman rank correlation for reward quality, and IQM with
-stratified-bootstrap confidence intervals for aggregates across seeds and tasks.
+"""Statistics of the benchmark: IQM with stratified-bootstrap confidence intervals for aggregates
+across seeds and tasks (reward quality is :mod:`stagegym.wrappers.quality`'s).
 
 Why these: a few seeds of RL give skewed, outlier-prone scores, and the mean hides that while the
 median throws most of the data away; the interquartile mean (IQM, the 25%-trimmed mean over all
@@ -21,32 +21,6 @@ from dataclasses import dataclass
 import numpy as np
 
 Scores = np.ndarray | Sequence[np.ndarray]
-
-
-# ---------------------------------------------------------------------- rank correlation
-def rankdata(x: np.ndarray) -> np.ndarray:
-    """1-based ranks with ties given their average rank (as ``scipy.stats.rankdata``), in numpy."""
-    x = np.asarray(x, dtype=float).ravel()
-    _, inverse, counts = np.unique(x, return_inverse=True, return_counts=True)
-    starts = np.cumsum(counts) - counts  # 0-based rank of each distinct value's first occurrence
-    return (starts + (counts + 1) / 2.0)[inverse]
-
-
-def spearman(a: np.ndarray, b: np.ndarray) -> float:
-    """Spearman's rho (Pearson correlation of the ranks). NaN when either side is constant, because a
-    reward that never changes carries no ranking information at all (rather than 'zero correlation')."""
-    a, b = np.asarray(a, dtype=float).ravel(), np.asarray(b, dtype=float).ravel()
-    if a.shape != b.shape:
-        raise ValueError(f"spearman: inputs differ in length ({a.size} vs {b.size}).")
-    if a.size < 2:
-        return float("nan")
-    ra, rb = rankdata(a), rankdata(b)
-    ra -= ra.mean()
-    rb -= rb.mean()
-    denom = np.sqrt((ra * ra).sum() * (rb * rb).sum())
-    if denom == 0:
-        return float("nan")
-    return float(np.clip((ra * rb).sum() / denom, -1.0, 1.0))
 
 
 # ---------------------------------------------------------------------- IQM

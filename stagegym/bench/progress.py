@@ -57,10 +57,9 @@ class BenchProgress:
         if rec.get("status") == "ok" and self.enabled:
             m = rec["metrics"]
             stages = "/".join(f"{100 * x:.0f}" for x in m["stage_success"])
-            rho = m["reward_spearman"]
             self.console.print(
                 f"[green]done[/] {spec.label()}: success {100 * m['success']:.0f}% (stages {stages}%), "
-                f"return {m['mean_return']:.3f}, rho {'n/a' if rho is None or rho != rho else f'{rho:.2f}'}, {secs:.1f}s"
+                f"return {m['mean_return']:.3f}, {secs:.1f}s"
             )
         elif self.enabled:
             self.console.print(f"[red]failed[/] {spec.label()}: {rec.get('error')}")

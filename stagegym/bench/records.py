@@ -60,8 +60,6 @@ class MetricsRecord:
     stage_success: list[float]
     stage_mean: float
     mean_return: float | None
-    reward_spearman: float | None = None
-    return_spearman: float | None = None
     eval_steps_per_s: float | None = None
 
     def __post_init__(self) -> None:

@@ -25,11 +25,22 @@ from pathlib import Path
 
 import numpy as np
 
+from stagegym.bench.learned import quality_rows, read_quality
 from stagegym.bench.methods import build_cells, grid_order, load_results, short_env, summarize_methods
 from stagegym.bench.metrics import Interval
 from stagegym.bench.plots import plot_aggregate, plot_learning_curves, plot_stage_success, plot_table
 from stagegym.bench.store import check_results_path, jsonable
 from stagegym.bench.tables import aggregate_rows, markdown_table, run_rows, table1_rows
+
+
+QUALITY_NOTE = (
+    "Each learned reward was fitted on the bench's demonstrations and judged on held-out seeds (never the training ones) "
+    "with `stagegym.wrappers.quality`: stage accuracy of its live stage estimate per frame; VOC, Spearman's rho of its "
+    "potential with time on expert episodes; AUROC of the episode return, expert vs each failing kind (the worst kind "
+    "shown); whether every expert episode out-earns every failing one; Kendall's tau of return vs true progress over a "
+    "ladder of policies (experts with growing noise, mistakes, random); EPIC distance of its potential to the "
+    "simulator's (0 = same up to shaping and scale). `stagegym rewards eval MODEL --data HELDOUT.h5` gives the details."
+)
 
 
 class NoRecordsError(ValueError):
@@ -48,6 +59,8 @@ class Report:
     rows: list[list[str]]
     n_ok: int
     n_failed: int
+    quality_header: list[str] | None = None
+    quality_rows: list[list[str]] | None = None
 
 
 def write_report(results: str | Path, out_dir: str | Path | None = None, *, reps: int = 2000, seed: int = 0) -> Report:
@@ -69,6 +82,8 @@ def write_report(results: str | Path, out_dir: str | Path | None = None, *, reps
     summaries = summarize_methods(methods, envs, cells, reps=reps, seed=seed)
     agg_header, agg_rows = aggregate_rows(summaries)
     run_header, run_body = run_rows(sorted(ok, key=grid_order(ok)))
+    prepared = read_quality(out / "reward_quality.json")
+    q_header, q_rows = quality_rows(prepared) if prepared else (None, None)
 
     images: list[Path] = []
     plots_note = ""
@@ -95,6 +110,7 @@ def write_report(results: str | Path, out_dir: str | Path | None = None, *, reps
         f"{len(ok)} finished runs, {len(failed)} failed; {len(methods)} methods on {len(envs)} tasks; "
         f"{'/'.join(map(str, episodes)) or '-'} evaluation episodes per run. Code: {', '.join(versions) or 'unknown'}.",
         "",
+        *(["## Learned rewards on held-out seeds", "", markdown_table(q_header, q_rows), "", QUALITY_NOTE, ""] if q_rows else []),
         "## Performance and comparison (layout of BODA Table I)",
         "",
         table1,
@@ -110,9 +126,7 @@ def write_report(results: str | Path, out_dir: str | Path | None = None, *, reps
         "",
         f"IQM: interquartile mean over all runs of all tasks; CI: 95% percentile interval of a stratified bootstrap "
         f"({reps} resamples, runs resampled within each task; {', '.join(estimator) or '-'}). Success: all stages done. "
-        "rho reward: Spearman correlation of the per-step reward with the true stage progress (info['potential']) over "
-        "the evaluation steps; rho return: the same for the reward accumulated so far in the episode (n/a: the reward "
-        "was constant).",
+        "Return: of the reward the agent trained on (its scale differs between rewards); success comes from the simulator.",
         "",
     ]
     if images:
@@ -143,7 +157,7 @@ def write_report(results: str | Path, out_dir: str | Path | None = None, *, reps
         "failed": [r["key"] for r in failed],
     }
     summary_path.write_text(json.dumps(jsonable(summary), indent=1))
-    return Report(md_path, images, summary_path, table1, header, rows, len(ok), len(failed))
+    return Report(md_path, images, summary_path, table1, header, rows, len(ok), len(failed), q_header, q_rows)
 
 
 __all__ = ["NoRecordsError", "Report", "write_report"]

@@ -30,6 +30,7 @@ from typing import Any
 
 from stagegym.bench.config import DEFAULT_AGENTS, BenchConfig, RunSpec, expand, resolve_env, resolve_reward
 from stagegym.bench.execute import error_record, execute_run, run_env_kwargs
+from stagegym.bench.learned import fittable
 from stagegym.bench.progress import BenchProgress
 from stagegym.bench.store import (
     ResultsLock,
@@ -60,14 +61,16 @@ class Plan:
     existing: list[dict[str, Any]] = field(default_factory=list)
 
 
-def plan_bench(cfg: BenchConfig, *, allow_import: bool = False) -> Plan:
+def plan_bench(cfg: BenchConfig, *, allow_import: bool = False, models: dict[tuple[str, str], Path] | None = None) -> Plan:
     """Resolve envs, rewards and agents (clear errors listing the known names), check each reward's env
     kwargs against the grid's, expand the grid and drop runs already recorded. Reads, never writes.
 
     Agents that do not import are skipped with a note when the agent list is the built-in default (the
     quick grid runs with whatever exists); an explicitly requested agent that does not import is a
     :class:`~stagegym.plugins.PluginError`. A ``module:Class`` agent is imported only with
-    ``allow_import=True`` (a PluginError says so otherwise)."""
+    ``allow_import=True`` (a PluginError says so otherwise). ``models`` are the fitted files of the
+    grid's learned rewards (:func:`stagegym.bench.learned.prepare`); without them, runs of a learned
+    reward that has no ``model_path`` are planned but not checked (a dry run before fitting)."""
     from stagegym.bench.agents import agent_available, load_agent_class
     from stagegym.plugins import PluginError, available
 
@@ -92,9 +95,9 @@ def plan_bench(cfg: BenchConfig, *, allow_import: bool = False) -> Plan:
             raise PluginError(f"{why} Or drop {name!r} from --agent.")
     if not costs:
         raise PluginError(f"no agent of {cfg.agent} imports: " + "; ".join(skipped.values()))
-    runs = expand(cfg, agents=list(costs))
+    runs = expand(cfg, agents=list(costs), models=models)
     runs.sort(key=lambda s: -costs[s.agent])  # stable: long runs first, so workers end together
-    _check_env_kwargs(runs)
+    _check_env_kwargs([s for s in runs if not (fittable(s.reward) and "model_path" not in s.reward_kwargs)])
 
     existing = _existing_records(cfg, repair=False)
     done = done_keys(existing)

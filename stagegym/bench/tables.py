@@ -49,25 +49,23 @@ def markdown_table(header: list[str], rows: list[list[str]]) -> str:
 
 
 def aggregate_rows(summaries: list[MethodSummary]) -> tuple[list[str], list[list[str]]]:
-    header = ["Method", "Tasks", "Runs", "Success IQM [95% CI]", "S. R. IQM [95% CI]", "Return", "rho reward", "rho return", "Eval steps/s", "Train s"]
+    header = ["Method", "Tasks", "Runs", "Success IQM [95% CI]", "S. R. IQM [95% CI]", "Return", "Eval steps/s", "Train s"]
     rows = [
         [s.method, str(s.tasks), str(s.runs), s.success.fmt(), s.stage_mean.fmt(), _num(s.mean_return, ".3f"),
-         _num(s.reward_spearman), _num(s.return_spearman), _num(s.steps_per_s, ".0f"), _num(s.train_s, ".1f")]
+         _num(s.steps_per_s, ".0f"), _num(s.train_s, ".1f")]
         for s in summaries
     ]
     return header, rows
 
 
 def run_rows(records: list[dict[str, Any]]) -> tuple[list[str], list[list[str]]]:
-    header = ["Env", "Reward", "Agent", "Seed", "Success", "Stages", "Return", "rho reward", "rho return", "Eval steps/s", "Wall s"]
+    header = ["Env", "Reward", "Agent", "Seed", "Success", "Stages", "Return", "Eval steps/s", "Wall s"]
     rows = []
     for rec in records:
         run, m = rec["run"], rec["metrics"]
         rows.append([
             short_env(run["env"]), run["reward"], run["agent"], str(run["seed"]), _pct(m["success"]),
             " / ".join(f"{100 * x:.0f}" for x in m["stage_success"]), _num(m["mean_return"], ".3f"),
-            _num(m.get("reward_spearman") if m.get("reward_spearman") is not None else float("nan")),
-            _num(m.get("return_spearman") if m.get("return_spearman") is not None else float("nan")),
             _num(m.get("eval_steps_per_s") or float("nan"), ".0f"), _num(rec.get("timing", {}).get("total_s", float("nan")), ".1f"),
         ])
     return header, rows

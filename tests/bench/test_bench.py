@@ -73,11 +73,9 @@ def test_small_grid_writes_one_complete_record_per_run(tmp_path):
             expert, rand = by[(reward, "expert", seed)], by[(reward, "random", seed)]
             assert expert["success"] == 1.0 and expert["success"] > rand["success"]
             assert expert["mean_return"] > rand["mean_return"]
-    # the sparse reward pays 1 per stage; the dense reward's reward-to-date tracks the potential
+    # the sparse reward pays 1 per stage; the dense reward's return is the potential gained (1 on success)
     assert by[("sparse", "expert", 0)]["mean_return"] == pytest.approx(3.0)
-    assert by[("dense", "expert", 0)]["return_spearman"] > 0.9
-    # random never completes a stage, so its sparse reward is constant: no ranking information
-    assert by[("sparse", "random", 0)]["reward_spearman"] is None
+    assert by[("dense", "expert", 0)]["mean_return"] == pytest.approx(1.0, abs=0.05)
 
 
 def test_resume_after_a_kill_loses_and_duplicates_nothing(tmp_path):

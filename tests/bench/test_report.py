@@ -15,7 +15,7 @@ import pytest
 from typer.testing import CliRunner
 
 from stagegym.bench.config import RunSpec
-from stagegym.bench.metrics import interval_estimate, iqm, rankdata, rliable_available, spearman, stratified_bootstrap
+from stagegym.bench.metrics import interval_estimate, iqm, rliable_available, stratified_bootstrap
 from stagegym.bench.methods import build_cells, load_results
 from stagegym.bench.report import write_report
 from stagegym.bench.store import append_record
@@ -64,23 +64,6 @@ def test_numpy_bootstrap_matches_rliable():
     assert ivl.high - ivl.low == pytest.approx(2 * 1.96 * se, rel=0.1)
 
 
-def test_spearman():
-    assert spearman([1, 2, 3, 4], [10, 20, 30, 45]) == pytest.approx(1.0)
-    assert spearman([1, 2, 3, 4], [4, 3, 2, 1]) == pytest.approx(-1.0)
-    assert np.isnan(spearman([0, 0, 0], [1, 2, 3])), "a constant reward ranks nothing"
-    assert list(rankdata([10, 20, 20, 5])) == [2.0, 3.5, 3.5, 1.0]
-    # ties: ranks a = [1.5, 1.5, 3, 4], b = [1, 2, 3, 4]; Pearson of the ranks by hand
-    ra, rb = np.array([1.5, 1.5, 3, 4]), np.array([1, 2, 3, 4.0])
-    expected = np.corrcoef(ra, rb)[0, 1]
-    assert spearman([0, 0, 1, 2], [1, 2, 3, 4]) == pytest.approx(expected)
-    if importlib.util.find_spec("scipy"):
-        from scipy.stats import spearmanr
-
-        a, b = np.random.default_rng(0).integers(0, 4, (2, 60))
-        assert spearman(a, b) == pytest.approx(spearmanr(a, b).statistic)
-
-
-# ---------------------------------------------------------------------- the report
 def record(env: str, agent: str, reward: str, seed: int, stage_success: list[float], *, curve=None, status="ok", episodes=10,
            reward_kwargs=None) -> dict:
     spec = RunSpec(env, reward, agent, seed, 1000, 2, 60.0, episodes, reward_kwargs=reward_kwargs or {})

@@ -474,8 +474,8 @@ def test_bench_runs_the_learned_reward_with_its_model(model_path, tmp_path):
         # the grid names no env kwargs: the plugin declares what its model needs and the bench merges it
         assert r["run"]["env_kwargs"] == {} and r["env_kwargs"]["depth"] is True and r["env_kwargs"]["width"] == 64
     assert records["expert"]["metrics"]["success"] == 1.0 and records["random"]["metrics"]["success"] == 0.0
-    # the learned reward is a real signal: it rises with the true progress on the expert's episode
-    assert records["expert"]["metrics"]["return_spearman"] > 0.5
+    # the learned reward (potential form) pays the expert, who finishes, more than random actions
+    assert records["expert"]["metrics"]["mean_return"] > records["random"]["metrics"]["mean_return"]
 
 
 def test_plugin_env_kwargs_come_from_the_file_alone(model, model_path):

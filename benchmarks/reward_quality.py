@@ -1,0 +1,117 @@
+#!/usr/bin/env python
+"""Held-out quality of every stage-terminal feature x classifier cell on the three ABB tasks.
+
+For each task: fit on a training dataset (20 expert + 10 negative episodes, seeds from 0), evaluate
+on a held-out one (12 expert + 12 negatives, seeds from 1000, refused if they overlap) plus a ladder
+of noisier experts (noise 0.3 and 1.0, 3 episodes each, recorded once per task and shared by every
+cell), with :func:`stagegym.wrappers.quality.evaluate`: live stage accuracy, VOC, worst-kind AUROC of
+the returns, whether every expert episode out-earns every failure, Kendall tau over the ladder and
+EPIC to the simulator's potential. The reward is the default (potential form, gamma 0.99).
+
+Datasets are made with `stagegym demos collect` if missing; each finished cell is appended to the
+JSONL at once, so a killed run resumes where it stopped. Writes ``reward_quality.jsonl`` and the
+markdown table ``reward_quality.md`` next to this script.
+
+Run: ``.venv/bin/python benchmarks/reward_quality.py [--data-dir /tmp/q] [--features hog,depth,cnn,tcn]``
+(tens of minutes on 2 cores: the CNN and TCN cells dominate).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+ENVS = ("PushBall", "Tetris", "KitAssembly")
+
+
+def _dataset(env: str, split: str, data_dir: Path) -> Path:
+    from stagegym.data import collect, read_seed_ranges
+
+    path = data_dir / f"{env}_{split}.h5"
+    if not path.exists():
+        if split == "train":
+            collect(f"stagegym/{env}-v0", 20, 10, path, seed=0, progress=True)
+        else:
+            train = _dataset(env, "train", data_dir)
+            collect(f"stagegym/{env}-v0", 12, 12, path, seed=1000, exclude_seeds=read_seed_ranges(train), progress=True)
+    return path
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--data-dir", type=Path, default=Path("runs/reward_quality_data"))
+    ap.add_argument("--envs", default=",".join(ENVS))
+    ap.add_argument("--features", default="hog,depth,cnn,tcn")
+    ap.add_argument("--classifiers", default="knn,svm,rf")
+    ap.add_argument("--out", type=Path, default=HERE / "reward_quality.jsonl")
+    args = ap.parse_args()
+
+    import torch
+
+    from stagegym.data import load
+    from stagegym.wrappers.quality import evaluate, noisy_expert_episodes
+    from stagegym.wrappers.stage_terminal import StageTerminalConfig, StageTerminalModel
+
+    torch.set_num_threads(1)
+    args.data_dir.mkdir(parents=True, exist_ok=True)
+    done = set()
+    if args.out.exists():
+        for line in args.out.read_text().splitlines():
+            try:
+                r = json.loads(line)
+                done.add((r["env"], r["feature"], r["classifier"]))
+            except (json.JSONDecodeError, KeyError):
+                continue
+    for env in args.envs.split(","):
+        train = load(_dataset(env, "train", args.data_dir), load_state=False)
+        held = load(_dataset(env, "heldout", args.data_dir), load_state=False)
+        ladder = None
+        for feat in args.features.split(","):
+            for clf in args.classifiers.split(","):
+                if (env, feat, clf) in done:
+                    continue
+                if ladder is None:
+                    ladder = noisy_expert_episodes(held, (0.3, 1.0), 3, avoid=train.seed_ranges)
+                t0 = time.perf_counter()
+                model = StageTerminalModel(StageTerminalConfig(feature=feat, classifier=clf)).fit(train)
+                t1 = time.perf_counter()
+                rep = evaluate(model, held, extra=ladder, train_seeds=model.train_seeds)
+                row = {"env": env, "feature": feat, "classifier": clf, "fit_s": t1 - t0, "eval_s": time.perf_counter() - t1, **rep.summary()}
+                with args.out.open("a") as f:
+                    f.write(json.dumps(row) + "\n")
+                print(f"{env:12s} {feat:5s} {clf:3s} acc {rep.stage_accuracy:.3f} VOC {rep.voc:.3f} AUROC {rep.auroc_min:.3f} "
+                      f"above {rep.expert_above_all} tau {rep.kendall:.3f} EPIC {rep.epic:.3f} ({t1 - t0:.0f}+{time.perf_counter() - t1:.0f} s)", flush=True)  # fmt: skip
+    write_markdown(args.out, args.out.with_suffix(".md"))
+
+
+def write_markdown(jsonl: Path, out: Path) -> None:
+    rows = [json.loads(line) for line in jsonl.read_text().splitlines() if line.strip()]
+
+    def f(x, pct=False):
+        if x is None or (isinstance(x, float) and np.isnan(x)):
+            return "n/a"
+        return f"{100 * x:.1f}" if pct else f"{x:.2f}"
+
+    lines = [
+        "Stage-terminal reward (potential form), fitted on 30 demos (seeds 0-~40), judged on held-out seeds (1000+): "
+        "12 expert, 12 negatives, 6 noisier experts.",
+        "",
+        "| task | feature | classifier | stage acc. [%] | VOC | AUROC (worst kind) | expert above all | Kendall tau | EPIC |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        above = {True: "yes", False: "no", None: "n/a"}[r["expert_above_all"]]
+        lines.append(
+            f"| {r['env']} | {r['feature']} | {r['classifier']} | {f(r['stage_accuracy'], True)} | {f(r['voc'])} | "
+            f"{f(r['auroc_min'])} | {above} | {f(r['kendall'])} | {f(r['epic'])} |"
+        )
+    out.write_text("\n".join(lines) + "\n")
+
+
+if __name__ == "__main__":
+    main()
