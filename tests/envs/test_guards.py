@@ -105,3 +105,15 @@ def test_diverging_physics_truncates(env_id):
     # a reset brings the env back to a healthy episode
     e.reset(seed=0)
     assert e.step(np.zeros(e.action_space.shape))[4]["sim_unstable"] is False
+
+
+@pytest.mark.parametrize("value", [np.nan, np.inf, -np.inf])
+def test_set_state_refuses_non_finite_states(env, value):
+    state = env.get_state()
+    bad = state.copy()
+    bad[3] = value
+    with pytest.raises(ValueError, match=r"set_state got NaN or inf at index \[3\]"):
+        env.set_state(bad)
+    with pytest.raises(ValueError, match="expects a flat array of shape"):
+        env.set_state(state[:-1])
+    assert np.array_equal(env.get_state(), state), "a refused state changes nothing"
