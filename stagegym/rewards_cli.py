@@ -39,7 +39,7 @@ def _load_data(path: Path, **expect: Any):
     from stagegym.data import DatasetError, load
 
     try:
-        return load(path, load_state=False, **expect)
+        return load(path, **expect)
     except (FileNotFoundError, DatasetError) as exc:
         raise typer.BadParameter(str(exc)) from exc
 

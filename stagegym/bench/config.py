@@ -106,7 +106,9 @@ class BenchConfig:
         metadata=_help("Constructor kwargs by agent name (TOML only); tables for dataclass-typed parameters become those dataclasses.", cli=False),
     )
     reward_kwargs: dict[str, dict[str, Any]] = field(
-        default_factory=dict,
+        # the bench fits stage-terminal with the robot's own state beside the image (held-out stage accuracy
+        # 0.91 vs 0.67 on Push a Ball, benchmarks/reward_quality.md); the paper's visual-only reward: proprio = false
+        default_factory=lambda: {"stage-terminal": {"fit": {"proprio": True}}},
         metadata=_help(
             "Reward plugin kwargs by reward name (TOML only), e.g. [reward_kwargs.stage-terminal] model_path = ...; a learned "
             "reward without model_path is fitted by the bench, with the config in [reward_kwargs.<name>.fit] (e.g. feature = \"depth\").",

@@ -132,14 +132,14 @@ def prepare(
         short = env.split("/")[-1].removesuffix("-v0")
         model_path = cache / f"{reward}-{short}-{_digest(train, reward, config)}.zip"
         fitted_now = not model_path.exists()
-        _atomic(model_path, lambda tmp: plugin.model(config).fit(load(train, load_state=False)).save(tmp))
+        _atomic(model_path, lambda tmp: plugin.model(config).fit(load(train)).save(tmp))
         t2 = time.perf_counter()
         qpath = model_path.with_suffix(f".{_digest(model_path, held)}.quality.json")
         if qpath.exists():
             quality = json.loads(qpath.read_text())
         else:
             model = plugin.model.load(model_path)
-            ds = load(held, load_state=False)
+            ds = load(held)
             extra = noisy_expert_episodes(ds, LADDER_NOISE, ladder_episodes, avoid=model.train_seeds) if ladder_episodes else []
             quality = evaluate(model, ds, extra=extra, train_seeds=model.train_seeds).summary()
             _atomic(qpath, lambda tmp: tmp.write_text(json.dumps(quality)))
@@ -159,7 +159,7 @@ def quality_rows(prepared: dict[tuple[str, str], LearnedReward]) -> tuple[list[s
             return "n/a"
         return f"{100 * x:.1f}" if pct else f"{x:.2f}"
 
-    header = ["Env", "Reward", "Stage acc. [%]", "VOC", "AUROC (worst)", "Expert above all", "Kendall tau", "EPIC", "Held-out episodes"]
+    header = ["Env", "Reward", "Stage acc %", "VOC", "AUROC", "Expert > all", "Kendall", "EPIC", "Episodes"]
     rows = []
     for (env, reward), p in prepared.items():
         q = p.quality

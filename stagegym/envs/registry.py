@@ -7,7 +7,10 @@ the built-ins; another package can add its tasks the same way), each named by it
 
 from __future__ import annotations
 
+from typing import Any
+
 import gymnasium as gym
+import numpy as np
 
 from stagegym import plugins
 
@@ -28,19 +31,31 @@ def resolve_env_id(name: str) -> str:
     raise ValueError(f"unknown env {name!r}; known: {', '.join(ids)} (short names like 'PushBall' work too; see `stagegym envs`).")
 
 
-def default_camera(env_id: str) -> str | None:
-    """The observation camera ``gym.make(env_id)`` uses when none is given (its task's first camera),
-    or None for an id that is not registered here or not a stagegym task. Nothing is imported that
-    the Gymnasium registry does not already name."""
+def proprio_dim(env_id: str) -> int | None:
+    """How many leading terms of ``env_id``'s state observation describe the robot itself (joints,
+    gripper, tool), from its class (``proprio_dim``); None where the env does not say."""
+    cls = _env_class(env_id)
+    value = getattr(cls, "proprio_dim", None) if cls is not None else None
+    return int(value) if isinstance(value, (int, np.integer)) and value > 0 else None
+
+
+def _env_class(env_id: str) -> Any:
     try:
         spec = gym.spec(env_id)
     except gym.error.Error:
         return None
     entry = spec.entry_point
     try:
-        cls = gym.envs.registration.load_env_creator(entry) if isinstance(entry, str) else entry
+        return gym.envs.registration.load_env_creator(entry) if isinstance(entry, str) else entry
     except (ImportError, AttributeError, ValueError):
         return None
+
+
+def default_camera(env_id: str) -> str | None:
+    """The observation camera ``gym.make(env_id)`` uses when none is given (its task's first camera),
+    or None for an id that is not registered here or not a stagegym task. Nothing is imported that
+    the Gymnasium registry does not already name."""
+    cls = _env_class(env_id)
     task = getattr(cls, "task", None)
     cameras = getattr(task, "cameras", None)
     return str(cameras[0]) if cameras else None

@@ -166,3 +166,21 @@ def test_rewards_eval_refuses_training_data_and_reports_heldout(model, train_pat
     assert {r["policy"] for r in doc["ladder"]} == {"expert@0.05", "expert@1", "mistake:knock", "mistake:short", "random"}
     assert -1.0 <= doc["kendall"] <= 1.0
     assert (tmp_path / "q.png").stat().st_size > 5000 and "| stage acc." in (tmp_path / "q.md").read_text()
+
+
+def test_proprio_reads_the_robot_state_and_fixes_what_one_frame_cannot_show(model, train_path, heldout_path, tmp_path):
+    """With the arm's own state beside the image the stage estimate on held-out seeds is far better
+    (an arm back at its start pose after a failed push looks like one that has not begun)."""
+    pro = StageTerminalModel(feature="hog", classifier="rf", rf_trees=40, proprio=True).fit(load(train_path))
+    assert pro.obs_keys == ("pixels", "state") and pro.proprio_dim == 24 and pro.env_kwargs()["obs_mode"] == "pixels+state"
+    path = tmp_path / "pro.zip"
+    pro.save(path)
+    again = StageTerminalModel.load(path)
+    held = load(heldout_path)
+    ep = held.episodes[0]
+    np.testing.assert_allclose(again.score_episode({"pixels": ep.pixels, "state": ep.state}).reward,
+                               pro.score_episode({"pixels": ep.pixels, "state": ep.state}).reward)  # fmt: skip
+    with pytest.raises(KeyError, match="obs_mode='pixels\\+state'"):
+        pro.score_episode({"pixels": ep.pixels})
+    with_state, without = evaluate(again, held), evaluate(model, held)
+    assert with_state.stage_accuracy > without.stage_accuracy + 0.08 and with_state.expert_above_all

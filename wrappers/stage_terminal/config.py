@@ -47,6 +47,10 @@ class StageTerminalConfig:
         gamma: discount of the potential form (match the agent's; SB3's default is 0.99).
         progress_head: fit a within-stage progress regressor (``0`` at a stage's first frame, ``1`` at
             its end, on expert episodes) of the classifier's kind; it fills ``Phi`` between stage steps.
+        proprio: append the robot's own state terms (joints, gripper, tool: the env's ``proprio_dim``
+            leading terms of the state observation) to the visual features. Off in the paper's visual
+            reward; on, it resolves what one frame cannot show (an arm back at its start pose after a
+            failed push looks like one that has not begun). Needs ``obs_mode="pixels+state"``.
         stage_reward: ``expected`` or ``hard``; terminal_reward: ``hard`` or ``prob``.
         smoothing: window (frames) of the moving average of stage probabilities (1: none).
         monotone, hysteresis: stage-order logic (see the module docstring).
@@ -69,6 +73,7 @@ class StageTerminalConfig:
     reward: str = "potential"
     gamma: float = 0.99
     progress_head: bool = True
+    proprio: bool = False
     stage_reward: str = "expected"
     terminal_reward: str = "hard"
     smoothing: int = 1

@@ -55,9 +55,13 @@ class StageTerminalFittedOn(FittedOn):
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     #: seed ranges of the training episodes (evaluation refuses them)
     train_seeds: list[list[int]] | None = None
+    #: leading state terms (the robot's own) appended to the features; 0: none
+    proprio_dim: int = 0
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        if not 0 <= self.proprio_dim <= 256:
+            raise ValueError(f"proprio_dim must be 0 to 256 state terms, got {self.proprio_dim}")
         if not 1 <= len(self.stage_names) <= MAX_STAGES:
             raise ValueError(f"stage_names must list 1 to {MAX_STAGES} stages, got {len(self.stage_names)}")
 

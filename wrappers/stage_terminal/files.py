@@ -116,7 +116,7 @@ def load_model(cls: type[StageTerminalModel], path: str | Path) -> StageTerminal
     for which in ("stage", "terminal"):
         sel = _selector(arrays, f"select_{which}.", dim, bad)
         setattr(model, f"select_{which}", sel)
-        selected[which] = len(sel.kept) if sel is not None else dim
+        selected[which] = (len(sel.kept) if sel is not None else dim) + doc.meta.proprio_dim
     for key in ("perceptual.mean", "perceptual.std"):
         arr = arrays.get(key)
         if arr is None or arr.shape != (s, selected["stage"]) or not np.isfinite(arr).all():

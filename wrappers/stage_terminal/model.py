@@ -67,7 +67,14 @@ class StageTerminalModel(RewardModel):
         keys = set(self.feature.inputs)
         if self.config.terminal == "siamese":
             keys.add("pixels")
+        if self.config.proprio:
+            keys.add("state")
         return tuple(sorted(keys))
+
+    @property
+    def proprio_dim(self) -> int:
+        """Leading terms of the state observation (the robot's own) appended to the features; 0: none."""
+        return int(self.meta.get("proprio_dim") or 0)
 
     @property
     def env_id(self) -> str | None:
@@ -106,6 +113,7 @@ class StageTerminalModel(RewardModel):
             "env_id": ds.meta.env_id, "width": ds.meta.width, "height": ds.meta.height, "camera": ds.meta.camera,
             "stage_names": list(ds.meta.stage_names), "env_kwargs": ds.meta.env_kwargs,
             "train_seeds": ds.seed_ranges,  # evaluation refuses data from these seeds (not held out)
+            "proprio_dim": _proprio_dim(ds.meta.env_id) if cfg.proprio else 0,
         }  # fmt: skip
         self.num_stages = s = ds.meta.num_stages
         frames = ds.frames(keys=self.obs_keys)
@@ -121,7 +129,7 @@ class StageTerminalModel(RewardModel):
         if len(feats) != len(frames):
             raise ValueError(f"base_features has {len(feats)} rows for {len(frames)} frames")
         t1 = time.perf_counter()
-        xs = self._select(feats, y_stage, "stage")
+        xs = self._with_proprio(self._select(feats, y_stage, "stage"), frames.obs)
         self.stage_head = ClassifierHead.fit(cfg.classifier, xs, y_stage, s, cfg)
         mean = np.zeros((s, xs.shape[1]))
         std = np.ones((s, xs.shape[1]))
@@ -142,7 +150,7 @@ class StageTerminalModel(RewardModel):
             self.siamese = SiameseTerminal(stack=cfg.siamese_stack, steps=cfg.siamese_steps, seed=cfg.seed)
             self.siamese.fit(frames.obs["pixels"], frames.terminal, frames.episode)
         else:
-            xt = self._select(feats, y_term, "terminal")
+            xt = self._with_proprio(self._select(feats, y_term, "terminal"), frames.obs)
             self.terminal_head = ClassifierHead.fit(cfg.terminal, xt, y_term, 2, cfg, binary=True)
         t3 = time.perf_counter()
         self.fit_seconds = {"feature": t1 - t0, "stage": t2 - t1, "terminal": t3 - t2}
@@ -162,6 +170,16 @@ class StageTerminalModel(RewardModel):
             return None
         return ProgressHead.fit(self.config.classifier, xs[np.concatenate(rows)], np.concatenate(labels), self.config)
 
+    def _with_proprio(self, x: np.ndarray, obs: dict[str, np.ndarray]) -> np.ndarray:
+        """``x`` with the robot's own state terms appended (the ``proprio`` option), else ``x``."""
+        d = self.proprio_dim
+        if not d:
+            return x
+        state = obs.get("state")
+        if state is None:
+            raise KeyError("this stage-terminal model also reads the robot's state (proprio=True); make the env with obs_mode='pixels+state'.")
+        return np.concatenate([x, np.asarray(state, dtype=np.float64)[:, :d]], axis=1)
+
     def _select(self, feats: np.ndarray, labels: np.ndarray, which: str) -> np.ndarray:
         sel = None
         if self.config.select_k and len(np.unique(labels)) > 1:
@@ -172,7 +190,7 @@ class StageTerminalModel(RewardModel):
     # ------------------------------------------------------------------ scoring
     def _history(self) -> FrameHistory:
         h, w = int(self.meta.get("height", 64)), int(self.meta.get("width", 64))
-        shapes = {k: ((h, w, _CHANNELS[k][0]), _CHANNELS[k][1]) for k in self.obs_keys}
+        shapes = {k: ((h, w, _CHANNELS[k][0]), _CHANNELS[k][1]) for k in self.obs_keys if k in _CHANNELS}
         return FrameHistory(self.history_len, shapes)
 
     def _filter(self, config: StageTerminalConfig | None = None) -> StageFilter:
@@ -206,8 +224,14 @@ class StageTerminalModel(RewardModel):
         self.feature.check_obs(obs)
         if "pixels" in self.obs_keys and "pixels" not in obs:
             raise KeyError("the Siamese terminal classifier needs the 'pixels' observation; make the env with obs_mode='pixels' or 'pixels+state'.")
+        if "state" in self.obs_keys and "state" not in obs:
+            raise KeyError("this stage-terminal model also reads the robot's state (proprio=True); make the env with obs_mode='pixels+state'.")
         out = {k: np.asarray(obs[k]) for k in self.obs_keys}
         for key, arr in out.items():
+            if key == "state":
+                if arr.ndim != 2 or arr.shape[1] < self.proprio_dim:
+                    raise ValueError(f"state must be batched (B, {self.proprio_dim} or more); got shape {arr.shape}")
+                continue
             if arr.ndim != 4:
                 raise ValueError(f"{key} must be batched (B, H, W, C); got shape {arr.shape} (add a leading batch axis)")
             if self.meta and arr.shape[1:3] != (self.meta["height"], self.meta["width"]):
@@ -233,22 +257,22 @@ class StageTerminalModel(RewardModel):
         else:
             fin = {k: obs[k] for k in self.feature.inputs}
         feats = self.feature.transform(fin)
-        p_stage, p_term = self._heads(feats, stacks if stacks is not None else obs)
-        return p_stage, p_term, self._sel(feats, self.select_stage), new_state
+        p_stage, p_term = self._heads(feats, obs, stacks if stacks is not None else obs)
+        return p_stage, p_term, self._sel(feats, self.select_stage, obs), new_state
 
-    @staticmethod
-    def _sel(feats: np.ndarray, sel: ZScoreSelector | None) -> np.ndarray:
-        return sel.transform(feats) if sel is not None else feats
+    def _sel(self, feats: np.ndarray, sel: ZScoreSelector | None, obs: dict[str, np.ndarray]) -> np.ndarray:
+        """What a head reads: the selected features, then the robot's state terms (``proprio``)."""
+        return self._with_proprio(sel.transform(feats) if sel is not None else feats, obs)
 
-    def _heads(self, feats: np.ndarray, obs_or_stacks: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-        p_stage = self.stage_head.predict_proba(self._sel(feats, self.select_stage))
+    def _heads(self, feats: np.ndarray, obs: dict[str, np.ndarray], obs_or_stacks: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        p_stage = self.stage_head.predict_proba(self._sel(feats, self.select_stage, obs))
         if self.terminal_constant is not None:
             p_term = np.full(len(feats), self.terminal_constant)
         elif self.siamese is not None:
             px = obs_or_stacks["pixels"]
             p_term = self.siamese.predict_proba(px[:, -self.siamese.stack :])[:, 1]
         else:
-            p_term = self.terminal_head.predict_proba(self._sel(feats, self.select_terminal))[:, 1]
+            p_term = self.terminal_head.predict_proba(self._sel(feats, self.select_terminal, obs))[:, 1]
         return p_stage, p_term
 
     def score(self, observations: Any, state: RewardState) -> tuple[RewardOutput, RewardState]:
@@ -305,10 +329,10 @@ class StageTerminalModel(RewardModel):
         if self.siamese is not None:
             idx = stack_indices(episodes, self.siamese.stack)
             p_term = np.concatenate([self.siamese.predict_proba(frames_obs["pixels"][idx[i : i + 256]])[:, 1] for i in range(0, len(idx), 256)])
-            p_stage = self.stage_head.predict_proba(self._sel(feats, self.select_stage))
+            p_stage = self.stage_head.predict_proba(self._sel(feats, self.select_stage, frames_obs))
         else:
-            p_stage, p_term = self._heads(feats, frames_obs)
-        return {"p_stage": p_stage, "p_terminal": p_term, "features": self._sel(feats, self.select_stage)}
+            p_stage, p_term = self._heads(feats, frames_obs, frames_obs)
+        return {"p_stage": p_stage, "p_terminal": p_term, "features": self._sel(feats, self.select_stage, frames_obs)}
 
     def rewards_from_probabilities(self, p_stage: np.ndarray, p_term: np.ndarray, xs: np.ndarray, **options: Any) -> RewardOutput:
         """The reward of one episode's frames from their raw probabilities, with this model's options
@@ -354,7 +378,18 @@ def required_env_kwargs(meta: dict[str, Any], obs_keys: Sequence[str]) -> dict[s
         out["camera"] = meta["camera"]
     if "depth" in obs_keys:
         out.update(obs_mode="pixels+state", depth=True)
+    elif "state" in obs_keys:
+        out["obs_mode"] = "pixels+state"
     return out
+
+
+def _proprio_dim(env_id: str) -> int:
+    from stagegym.envs.registry import proprio_dim
+
+    d = proprio_dim(env_id)
+    if not d:
+        raise ValueError(f"{env_id} does not say which state terms are the robot's own (proprio_dim); fit with proprio=False.")
+    return d
 
 
 def rows_of(ds, positions: Sequence[int], rows: np.ndarray) -> np.ndarray:

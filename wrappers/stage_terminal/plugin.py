@@ -51,6 +51,8 @@ def stage_terminal_env_kwargs(model_path: str | Path | None = None, **options: A
     keys = set(feature_class(doc.feature.name).inputs)
     if doc.config.get("terminal") == "siamese":
         keys.add("pixels")
+    if doc.config.get("proprio"):
+        keys.add("state")
     meta = {**asdict(doc.meta), **doc.meta.image_kwargs()}  # a camera recorded as None is the env's default, by name
     return required_env_kwargs(meta, sorted(keys))
 
