@@ -6,7 +6,8 @@ on a held-out one (12 expert + 12 negatives, seeds from 1000, refused if they ov
 of noisier experts (noise 0.3 and 1.0, 3 episodes each, recorded once per task and shared by every
 cell), with :func:`stagegym.wrappers.quality.evaluate`: live stage accuracy, VOC, worst-kind AUROC of
 the returns, whether every expert episode out-earns every failure, Kendall tau over the ladder and
-EPIC to the simulator's potential. The reward is the default (potential form, gamma 0.99).
+EPIC to the simulator's potential. The reward is the default (potential form, gamma 0.99); the
+``--proprio`` cells add the arm's own state to the image features (``proprio=True``).
 
 Datasets are made with `stagegym demos collect` if missing; each finished cell is appended to the
 JSONL at once, so a killed run resumes where it stopped. Writes ``reward_quality.jsonl`` and the
@@ -48,6 +49,7 @@ def main() -> None:
     ap.add_argument("--envs", default=",".join(ENVS))
     ap.add_argument("--features", default="hog,depth,cnn,tcn")
     ap.add_argument("--classifiers", default="knn,svm,rf")
+    ap.add_argument("--proprio", default="hog:rf,hog:svm", help="feature:classifier cells also fitted with proprio=True ('' for none)")
     ap.add_argument("--out", type=Path, default=HERE / "reward_quality.jsonl")
     args = ap.parse_args()
 
@@ -64,27 +66,28 @@ def main() -> None:
         for line in args.out.read_text().splitlines():
             try:
                 r = json.loads(line)
-                done.add((r["env"], r["feature"], r["classifier"]))
+                done.add((r["env"], r["feature"], r["classifier"], bool(r.get("proprio", False))))
             except (json.JSONDecodeError, KeyError):
                 continue
     for env in args.envs.split(","):
         train = load(_dataset(env, "train", args.data_dir), load_state=False)
         held = load(_dataset(env, "heldout", args.data_dir), load_state=False)
         ladder = None
-        for feat in args.features.split(","):
-            for clf in args.classifiers.split(","):
-                if (env, feat, clf) in done:
+        cells = [(f, c, False) for f in args.features.split(",") for c in args.classifiers.split(",")]
+        cells += [(*cell.split(":"), True) for cell in args.proprio.split(",") if cell]
+        for feat, clf, proprio in cells:
+                if (env, feat, clf, proprio) in done:
                     continue
                 if ladder is None:
                     ladder = noisy_expert_episodes(held, (0.3, 1.0), 3, avoid=train.seed_ranges)
                 t0 = time.perf_counter()
-                model = StageTerminalModel(StageTerminalConfig(feature=feat, classifier=clf)).fit(train)
+                model = StageTerminalModel(StageTerminalConfig(feature=feat, classifier=clf, proprio=proprio)).fit(train)
                 t1 = time.perf_counter()
                 rep = evaluate(model, held, extra=ladder, train_seeds=model.train_seeds)
-                row = {"env": env, "feature": feat, "classifier": clf, "fit_s": t1 - t0, "eval_s": time.perf_counter() - t1, **rep.summary()}
+                row = {"env": env, "feature": feat, "classifier": clf, "proprio": proprio, "fit_s": t1 - t0, "eval_s": time.perf_counter() - t1, **rep.summary()}
                 with args.out.open("a") as f:
                     f.write(json.dumps(row) + "\n")
-                print(f"{env:12s} {feat:5s} {clf:3s} acc {rep.stage_accuracy:.3f} VOC {rep.voc:.3f} AUROC {rep.auroc_min:.3f} "
+                print(f"{env:12s} {feat:5s} {clf:3s} {'+state' if proprio else '      '} acc {rep.stage_accuracy:.3f} VOC {rep.voc:.3f} AUROC {rep.auroc_min:.3f} "
                       f"above {rep.expert_above_all} tau {rep.kendall:.3f} EPIC {rep.epic:.3f} ({t1 - t0:.0f}+{time.perf_counter() - t1:.0f} s)", flush=True)  # fmt: skip
     write_markdown(args.out, args.out.with_suffix(".md"))
 
@@ -107,7 +110,7 @@ def write_markdown(jsonl: Path, out: Path) -> None:
     for r in rows:
         above = {True: "yes", False: "no", None: "n/a"}[r["expert_above_all"]]
         lines.append(
-            f"| {r['env']} | {r['feature']} | {r['classifier']} | {f(r['stage_accuracy'], True)} | {f(r['voc'])} | "
+            f"| {r['env']} | {r['feature']}{' + arm state' if r.get('proprio') else ''} | {r['classifier']} | {f(r['stage_accuracy'], True)} | {f(r['voc'])} | "
             f"{f(r['auroc_min'])} | {above} | {f(r['kendall'])} | {f(r['epic'])} |"
         )
     out.write_text("\n".join(lines) + "\n")

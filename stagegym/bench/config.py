@@ -69,12 +69,17 @@ class BenchConfig:
         metadata=_help("Env ids (or short names: PushBall, Tetris). Repeat the flag or give a comma list."),
     )
     reward: list[str] = field(
-        default_factory=lambda: ["sparse", "dense"],
+        default_factory=lambda: ["sparse", "dense", "stage-terminal"],
         metadata=_help("Reward plugins (entry points of 'stagegym.rewards'). Repeat or comma list."),
     )
     agent: list[str] = field(
         default_factory=lambda: list(DEFAULT_AGENTS),
         metadata=_help("Agents by entry-point name (see `stagegym bench --list-agents`) or 'module:Class'. Repeat or comma list."),
+    )
+    skip: list[str] = field(
+        # planning on a pixel learned reward scores every candidate frame with the model: ~8 min per episode on 2 cores
+        default_factory=lambda: ["cem-sim@stage-terminal"],
+        metadata=_help("Agent@reward pairs the grid leaves out (e.g. 'cem-sim@stage-terminal'). Repeat or comma list; '' for none."),
     )
     seeds: list[int] = field(
         default_factory=lambda: [0, 1],
@@ -177,12 +182,12 @@ def make_config(toml: dict[str, Any] | None = None, **flags: Any) -> BenchConfig
         if unknown:
             raise ValueError(f"unknown config fields {unknown}; known: {field_names()}.")
         values.update(source)
-    for key in ("env", "reward", "agent"):
+    for key in ("env", "reward", "agent", "skip"):
         if key in values:
             values[key] = split_list(values[key])
     if "seeds" in values:
         values["seeds"] = parse_seeds(values["seeds"])
-    for key in ("out", "report_dir"):
+    for key in ("out", "report_dir", "cache_dir"):
         if values.get(key) is not None:
             values[key] = Path(values[key])
     if "name" not in values:
@@ -274,6 +279,9 @@ def validate(cfg: BenchConfig) -> None:
     for agent, kw in cfg.agent_kwargs.items():
         if not isinstance(kw, dict):
             raise ValueError(f"agent_kwargs[{agent!r}] must be a table of constructor kwargs, got {kw!r}.")
+    for pair in cfg.skip:
+        if pair.count("@") != 1 or not all(pair.split("@")):
+            raise ValueError(f"skip entries are AGENT@REWARD (e.g. 'cem-sim@stage-terminal'), got {pair!r}.")
     for reward, kw in cfg.reward_kwargs.items():
         if not isinstance(kw, dict):
             raise ValueError(f"reward_kwargs[{reward!r}] must be a table of plugin kwargs, got {kw!r}.")
@@ -376,6 +384,8 @@ def expand(cfg: BenchConfig, *, agents: list[str] | None = None, models: dict[tu
     for env in cfg.env:
         for reward in cfg.reward:
             for agent in agents if agents is not None else cfg.agent:
+                if f"{agent}@{reward}" in cfg.skip:
+                    continue
                 over = cfg.agent_overrides.get(agent, {})
                 kwargs = dict(cfg.agent_kwargs.get(agent, {}))
                 for seed in cfg.seeds:

@@ -197,23 +197,7 @@ class ClassifierHead:
 
     @classmethod
     def from_bytes(cls, kind: str, data: bytes, n_classes: int, where: str) -> ClassifierHead:
-        import skops.io as sio
-
-        try:
-            untrusted = sio.get_untrusted_types(data=data)
-        except Exception as exc:  # noqa: BLE001 - skops raises zip/json errors for a corrupt entry
-            raise ModelFileError(f"{where}: the classifier entry is corrupt ({type(exc).__name__}: {exc}).") from exc
-        unknown = sorted(set(untrusted) - set(TRUSTED_SKLEARN_TYPES))
-        if unknown:
-            raise ModelFileError(
-                f"{where}: the classifier contains types outside the trusted list ({unknown}); refusing to load it. "
-                "Refit the model with `stagegym rewards fit` rather than loading a file of unknown origin."
-            )
-        est = sio.loads(data, trusted=list(untrusted))
-        expected, final = _EXPECTED_TYPES[kind]
-        last = est.steps[-1][1] if type(est).__name__ == "Pipeline" else est
-        if type(est).__name__ != expected or type(last).__name__ != final or not hasattr(est, "classes_"):
-            raise ModelFileError(f"{where}: the {kind} classifier entry holds a fitted {type(est).__name__}, expected a fitted {expected}.")
+        est = load_trusted(data, where, "classifier", _EXPECTED_TYPES[kind], "classes_")
         return cls(kind, est, n_classes)
 
 
@@ -271,19 +255,28 @@ class ProgressHead:
 
     @classmethod
     def from_bytes(cls, kind: str, data: bytes, where: str) -> ProgressHead:
-        import skops.io as sio
+        return cls(kind, load_trusted(data, where, "progress regressor", _EXPECTED_REGRESSORS[kind], "n_features_in_"))
 
-        try:
-            untrusted = sio.get_untrusted_types(data=data)
-        except Exception as exc:  # noqa: BLE001 - skops raises zip/json errors for a corrupt entry
-            raise ModelFileError(f"{where}: the progress regressor entry is corrupt ({type(exc).__name__}: {exc}).") from exc
-        unknown = sorted(set(untrusted) - set(TRUSTED_SKLEARN_TYPES))
-        if unknown:
-            raise ModelFileError(f"{where}: the progress regressor contains types outside the trusted list ({unknown}); refusing to load it.")
-        est = sio.loads(data, trusted=list(untrusted))
-        expected, final = _EXPECTED_REGRESSORS[kind]
-        last = est.steps[-1][1] if type(est).__name__ == "Pipeline" else est
-        if type(est).__name__ != expected or type(last).__name__ != final or not hasattr(last, "n_features_in_"):
-            raise ModelFileError(f"{where}: the {kind} progress entry holds a {type(est).__name__}, expected a fitted {expected}.")
-        return cls(kind, est)
+
+def load_trusted(data: bytes, where: str, what: str, expected: tuple[str, str], fitted_attr: str):
+    """A skops-serialised estimator, refused unless every type in it is trusted and it is a fitted
+    ``expected = (outer type, final estimator)`` (``fitted_attr`` set on the final step)."""
+    import skops.io as sio
+
+    try:
+        untrusted = sio.get_untrusted_types(data=data)
+    except Exception as exc:  # noqa: BLE001 - skops raises zip/json errors for a corrupt entry
+        raise ModelFileError(f"{where}: the {what} entry is corrupt ({type(exc).__name__}: {exc}).") from exc
+    unknown = sorted(set(untrusted) - set(TRUSTED_SKLEARN_TYPES))
+    if unknown:
+        raise ModelFileError(
+            f"{where}: the {what} contains types outside the trusted list ({unknown}); refusing to load it. "
+            "Refit the model with `stagegym rewards fit` rather than loading a file of unknown origin."
+        )
+    est = sio.loads(data, trusted=list(untrusted))
+    outer, final = expected
+    last = est.steps[-1][1] if type(est).__name__ == "Pipeline" else est
+    if type(est).__name__ != outer or type(last).__name__ != final or not hasattr(last, fitted_attr):
+        raise ModelFileError(f"{where}: the {what} entry holds a fitted {type(est).__name__}, expected a fitted {outer}.")
+    return est
 
