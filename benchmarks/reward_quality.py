@@ -70,8 +70,8 @@ def main() -> None:
             except (json.JSONDecodeError, KeyError):
                 continue
     for env in args.envs.split(","):
-        train = load(_dataset(env, "train", args.data_dir), load_state=False)
-        held = load(_dataset(env, "heldout", args.data_dir), load_state=False)
+        train = load(_dataset(env, "train", args.data_dir))
+        held = load(_dataset(env, "heldout", args.data_dir))
         ladder = None
         cells = [(f, c, False) for f in args.features.split(",") for c in args.classifiers.split(",")]
         cells += [(*cell.split(":"), True) for cell in args.proprio.split(",") if cell]

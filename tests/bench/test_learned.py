@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 
+import pytest
 import torch
 
 from stagegym.bench.config import make_config
@@ -65,3 +66,18 @@ def test_grid_runs_on_the_fitted_model_and_the_report_shows_quality_first(tmp_pa
     header, rows = quality_rows(prepared)
     assert rep.quality_rows == rows and rows[0][:2] == ["PushBall", "stage-terminal"]
     assert json.loads((cfg.report_path / "reward_quality.json").read_text())[0]["reward"] == "stage-terminal"
+
+
+def test_skip_leaves_agent_reward_pairs_out_and_the_quick_grid_has_the_learned_reward(tmp_path):
+    from stagegym.bench.config import BenchConfig, expand
+
+    quick = BenchConfig()
+    assert quick.reward == ["sparse", "dense", "stage-terminal"] and quick.skip == ["cem-sim@stage-terminal"]
+    assert quick.reward_kwargs["stage-terminal"]["fit"] == {"proprio": True}
+    cfg = make_config(env=["PushBall"], reward=["dense", "stage-terminal"], agent=["cem-sim", "random"], seeds=[0, 1], out=tmp_path / "r.jsonl")
+    pairs = {(s.agent, s.reward) for s in expand(cfg)}
+    assert pairs == {("cem-sim", "dense"), ("random", "dense"), ("random", "stage-terminal")}
+    assert all("fit" not in s.reward_kwargs for s in expand(cfg))  # the fit table configures the bench's fit, not the wrapper
+    assert len(expand(make_config(env=["PushBall"], reward=["dense", "stage-terminal"], agent=["cem-sim"], seeds=[0], skip=[""]))) == 2
+    with pytest.raises(ValueError, match="AGENT@REWARD"):
+        make_config(skip=["cem-sim"])

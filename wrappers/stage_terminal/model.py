@@ -117,6 +117,8 @@ class StageTerminalModel(RewardModel):
         }  # fmt: skip
         self.num_stages = s = ds.meta.num_stages
         frames = ds.frames(keys=self.obs_keys)
+        if cfg.proprio and frames.obs.get("state") is None:
+            raise ValueError("proprio=True fits on the demonstrations' state observations; load the dataset with its states (load(path), not load_state=False).")
         y_stage = frames.stage_class(s)
         y_term = frames.terminal.astype(np.int64)
         t0 = time.perf_counter()
