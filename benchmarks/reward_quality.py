@@ -94,6 +94,9 @@ def main() -> None:
 
 def write_markdown(jsonl: Path, out: Path) -> None:
     rows = [json.loads(line) for line in jsonl.read_text().splitlines() if line.strip()]
+    feats = ["hog", "depth", "cnn", "tcn"]
+    rows.sort(key=lambda r: (ENVS.index(r["env"]) if r["env"] in ENVS else 99, bool(r.get("proprio")),
+                             feats.index(r["feature"]) if r["feature"] in feats else 99))  # fmt: skip
 
     def f(x, pct=False):
         if x is None or (isinstance(x, float) and np.isnan(x)):
@@ -101,8 +104,9 @@ def write_markdown(jsonl: Path, out: Path) -> None:
         return f"{100 * x:.1f}" if pct else f"{x:.2f}"
 
     lines = [
-        "Stage-terminal reward (potential form), fitted on 30 demos (seeds 0-~40), judged on held-out seeds (1000+): "
-        "12 expert, 12 negatives, 6 noisier experts.",
+        "Stage-terminal reward (potential form, gamma 0.99), fitted on 30 demos (seeds 0-~40), judged on held-out seeds "
+        "(1000+): 12 expert, 12 negatives, and 6 experts with action noise 0.3 / 1.0 (their frames count in the stage "
+        "accuracy too). CNN cells: Push a Ball, and Tetris KNN only (each costs ~10 min on 2 cores).",
         "",
         "| task | feature | classifier | stage acc. [%] | VOC | AUROC (worst kind) | expert above all | Kendall tau | EPIC |",
         "|---|---|---|---|---|---|---|---|---|",
