@@ -200,16 +200,9 @@ class StageTerminalModel(RewardModel):
         return StageFilter(max(self.num_stages, 1), cfg.smoothing, cfg.monotone, cfg.hysteresis)
 
     def init_state(self, batch: int = 1) -> RewardState:
-        state = self._reward_state(self._filter(), batch)
+        state = reward_state(self._filter(), batch)
         if self.history_len > 1:
             state.update(self._history().init_state(batch))
-        return state
-
-    @staticmethod
-    def _reward_state(filt: StageFilter, batch: int) -> RewardState:
-        """The stage filter's state plus the previous frame's potential (for the potential form)."""
-        state = filt.init_state(batch)
-        state["potential_prev"] = np.zeros(batch)
         return state
 
     def set_options(self, **options: Any) -> StageTerminalModel:
@@ -341,7 +334,7 @@ class StageTerminalModel(RewardModel):
         (or ``options`` overriding smoothing / monotone / hysteresis / weights)."""
         cfg = replace(self.config, **options) if options else self.config
         filt = self._filter(cfg)
-        state = self._reward_state(filt, 1)
+        state = reward_state(filt, 1)
         outs = []
         for t in range(len(p_stage)):
             out, state = self._rewards(p_stage[t : t + 1], p_term[t : t + 1], xs[t : t + 1], filt, state, cfg)
@@ -368,6 +361,13 @@ class StageTerminalModel(RewardModel):
         from stagegym.wrappers.stage_terminal.files import load_model
 
         return load_model(cls, path)
+
+
+def reward_state(filt: StageFilter, batch: int) -> RewardState:
+    """A fresh episode's state: the stage filter's plus the previous frame's potential (potential form)."""
+    state = filt.init_state(batch)
+    state["potential_prev"] = np.zeros(batch)
+    return state
 
 
 def required_env_kwargs(meta: dict[str, Any], obs_keys: Sequence[str]) -> dict[str, Any]:
