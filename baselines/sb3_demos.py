@@ -228,7 +228,7 @@ def value_warm_start(model: Any, env: gym.Env, *, episodes: int, steps: int, see
     obs_rows, returns = [], []
     for ep in range(episodes):
         obs, _ = env.reset(seed=seed + ep)
-        rewards, start = [], len(obs_rows)
+        rewards: list[float] = []
         while True:
             action, _ = model.predict(obs, deterministic=False)
             obs_rows.append(obs)
@@ -242,7 +242,6 @@ def value_warm_start(model: Any, env: gym.Env, *, episodes: int, steps: int, see
             g = rewards[t] + model.gamma * g
             out[t] = g
         returns.extend(out.tolist())
-        del start
     policy = model.policy
     x = th.as_tensor(np.asarray(obs_rows, dtype=np.float32), device=model.device)
     y = th.as_tensor(np.asarray(returns, dtype=np.float32), device=model.device)[:, None]
