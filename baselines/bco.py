@@ -53,16 +53,17 @@ class BCOAgent(Agent):
     The demonstrations' actions are never used, only their observations. The inverse model reads
     the robot's own part of the observation (``proprio_dim`` entries: joints, tool, controller
     target) and its change: the action moves the robot, the objects only follow, and object terms
-    would make the model extrapolate from random play to the demonstrations' states.
+    would make the model extrapolate from random play to the demonstrations' states. ``data`` (an HDF5
+    file, a Minari dataset folder or ``minari:<id>``) supplies the demonstrations instead of the expert.
     """
 
     name = "bco"
     cost: ClassVar[int] = 1
     doc: ClassVar[str] = "behaviour cloning from observation (inverse dynamics from own interaction)"
 
-    def __init__(self, episodes: int = 20, rounds: int = 2, epochs: int = 60) -> None:
+    def __init__(self, episodes: int = 20, rounds: int = 2, epochs: int = 60, data: str | None = None) -> None:
         super().__init__()
-        self.episodes, self.rounds, self.epochs = episodes, rounds, epochs
+        self.episodes, self.rounds, self.epochs, self.data = episodes, rounds, epochs, data
         self.net: Regressor | None = None
         self.inverse: Regressor | None = None
         self.inverse_error: float = float("nan")
@@ -70,7 +71,7 @@ class BCOAgent(Agent):
 
     def learn(self, make_env: EnvFactory, *, budget: Budget, seed: int, log_dir: Path | None = None) -> None:
         t0 = time.perf_counter()
-        demos = expert_transitions(make_env, self.episodes, seed=100_000 + 1000 * seed, noise=0.1)
+        demos = expert_transitions(make_env, self.episodes, seed=100_000 + 1000 * seed, noise=0.1, data=self.data)
         per_round = max(budget.env_steps // self.rounds, 200)
         probe = make_env()
         dims = getattr(probe.unwrapped, "proprio_dim", None)

@@ -19,7 +19,7 @@ import gymnasium as gym
 import numpy as np
 
 from stagegym.contracts import Agent, Budget, EnvFactory, Policy
-from stagegym.data import record_rollouts
+from stagegym.baselines.bc import expert_demos
 from stagegym.wrappers.base import LearnedReward
 from stagegym.wrappers.tcn import TCNRewardConfig, TCNRewardModel
 
@@ -29,7 +29,9 @@ class TCNAgent(Agent):
 
     ``iters`` sets the embedding's optimiser steps (``reward`` its other settings); ``ppo_kwargs`` go to
     SB3's PPO. After :meth:`learn`, :attr:`reward_model` is the fitted model; with a ``log_dir`` it is
-    also saved there as ``tcn_reward.zip``, a file ``--reward tcn`` loads.
+    also saved there as ``tcn_reward.zip``, a file ``--reward tcn`` loads. ``data`` (an HDF5 file, a
+    Minari dataset folder or ``minari:<id>``, recorded from the env's camera at its image size) supplies
+    the demonstrations instead of the expert.
     """
 
     name = "tcn"
@@ -37,10 +39,15 @@ class TCNAgent(Agent):
     doc: ClassVar[str] = "time-contrastive embedding reward + PPO"
 
     def __init__(
-        self, episodes: int = 10, iters: int = 300, ppo_kwargs: dict[str, Any] | None = None, reward: TCNRewardConfig | None = None
+        self,
+        episodes: int = 10,
+        iters: int = 300,
+        ppo_kwargs: dict[str, Any] | None = None,
+        reward: TCNRewardConfig | None = None,
+        data: str | None = None,
     ) -> None:
         super().__init__()
-        self.episodes, self.iters = episodes, iters
+        self.episodes, self.iters, self.data = episodes, iters, data
         self.ppo_kwargs = dict(ppo_kwargs or {})
         self.reward_config = replace(reward if reward is not None else TCNRewardConfig(), steps=iters)
         self.reward_model: TCNRewardModel | None = None
@@ -50,7 +57,7 @@ class TCNAgent(Agent):
         from stagegym.baselines.sb3 import PPOAgent
 
         t0 = time.perf_counter()
-        demos = record_rollouts(make_env, self.episodes, seed=200_000 + 1000 * seed, noise=0.1, pixels=True)
+        demos = expert_demos(make_env, self.episodes, seed=200_000 + 1000 * seed, noise=0.1, pixels=True, data=self.data)
         model = TCNRewardModel(replace(self.reward_config, seed=seed)).fit(demos)
         self.reward_model = model
         if log_dir is not None:

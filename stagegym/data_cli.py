@@ -1,4 +1,5 @@
-"""``stagegym demos``: record demonstrations to HDF5, inspect them, extract instruction images.
+"""``stagegym demos``: record demonstrations (HDF5 or Minari), export HDF5 to Minari, inspect them,
+extract instruction images.
 
 A typer sub-app; ``stagegym/cli.py`` mounts it with ``app.add_typer(demos_app, name="demos")``.
 """
@@ -30,7 +31,7 @@ def collect_cmd(
     env_id: str = typer.Argument(..., help="Env id, e.g. stagegym/PushBall-v0 (or PushBall)."),
     episodes: int = typer.Option(10, "--episodes", "-n", help="Expert demonstrations (successful ones are kept)."),
     negatives: int = typer.Option(5, "--negatives", "-m", help="Negative episodes: the expert's mistake modes and random actions, in turn."),
-    out: Path = typer.Option(..., "--out", "-o", help="HDF5 file to write."),
+    out: Path | None = typer.Option(None, "--out", "-o", help="HDF5 file to write; with --format minari the Minari datasets folder (default: Minari's, $MINARI_DATASETS_PATH)."),
     seed: int = typer.Option(0, help="Episode i is reset with seed + i."),
     width: int = typer.Option(64, help="Camera image width."),
     height: int = typer.Option(64, help="Camera image height."),
@@ -41,11 +42,17 @@ def collect_cmd(
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace OUT if it exists."),
     disjoint_from: list[Path] = typer.Option([], "--disjoint-from", help="Refuse to reuse any seed of these datasets (held-out data: pass the training set)."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
+    format: str = typer.Option("hdf5", "--format", help="'hdf5' (one file) or 'minari' (a dataset minari.load_dataset opens)."),
+    minari_id: str | None = typer.Option(None, "--minari-id", help="--format minari: dataset id (default stagegym/<Task>/<expert|mixed>-v0)."),
 ) -> None:
     """Record expert and negative episodes of ENV_ID (images, depth, state, actions, stage labels)."""
     from stagegym.data import DatasetError, collect, read_seed_ranges
 
     env_id = resolve_env_id(env_id)
+    if format not in ("hdf5", "minari"):
+        raise typer.BadParameter(f"--format must be 'hdf5' or 'minari', got {format!r}.")
+    if format == "hdf5" and out is None:
+        raise typer.BadParameter("give the HDF5 file to write with --out DATA.h5 (or --format minari).")
     try:
         exclude = [r for p in disjoint_from for r in read_seed_ranges(p)]
     except (FileNotFoundError, DatasetError) as exc:
@@ -54,9 +61,9 @@ def collect_cmd(
         stats = collect(
             env_id, episodes, negatives, out, seed=seed, width=width, height=height, camera=camera, noise=noise,
             random_share=random_share, max_steps=max_steps, overwrite=overwrite, progress=progress,
-            exclude_seeds=exclude,
+            exclude_seeds=exclude, format=format, minari_id=minari_id,
         )  # fmt: skip
-    except (FileExistsError, ValueError, RuntimeError) as exc:
+    except (FileExistsError, ValueError, RuntimeError, ImportError) as exc:
         raise typer.BadParameter(str(exc)) from exc
     kinds = ", ".join(f"{k}: {n}" for k, n in sorted(stats.kinds.items()))
     console.print(
@@ -65,8 +72,29 @@ def collect_cmd(
     )
 
 
+@app.command("export")
+def export_cmd(
+    path: Path = typer.Argument(..., help="A dataset written by `stagegym demos collect` (HDF5)."),
+    out: Path | None = typer.Option(None, "--out", "-o", help="Minari datasets folder to write into (default: Minari's, $MINARI_DATASETS_PATH)."),
+    minari_id: str | None = typer.Option(None, "--minari-id", help="Dataset id (default stagegym/<Task>/<expert|mixed>-v0)."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace a Minari dataset of that id."),
+) -> None:
+    """Write a demonstrations file as a Minari dataset (minari.load_dataset(ID) opens it; recover_environment() rebuilds the env)."""
+    from stagegym.data import DatasetError, load
+    from stagegym.data.minari_io import datasets_root, export
+
+    try:
+        ds = load(path)
+        folder = export(ds, minari_id, root=out, overwrite=overwrite)
+    except (FileNotFoundError, FileExistsError, DatasetError, ValueError, ImportError) as exc:
+        raise typer.BadParameter(str(exc)) from exc
+    ident = folder.relative_to(datasets_root(out)).as_posix()
+    console.print(f"wrote Minari dataset {ident} ({len(ds)} episodes) to {folder}; open it with minari.load_dataset({ident!r})"
+                  + (f" after MINARI_DATASETS_PATH={out}" if out is not None else ""))  # fmt: skip
+
+
 @app.command("info")
-def info_cmd(path: Path = typer.Argument(..., help="A dataset written by `stagegym demos collect`.")) -> None:
+def info_cmd(path: str = typer.Argument(..., help="A dataset: HDF5 file, Minari dataset folder, or minari:<id>.")) -> None:
     """Print a dataset's metadata and one line per episode."""
     from stagegym.data import DatasetError, load
 

@@ -35,12 +35,13 @@ def _torch_threads(threads: int | None) -> None:
         torch.set_num_threads(int(threads))
 
 
-def _load_data(path: Path, **expect: Any):
+def _load_data(path: str | Path, **expect: Any):
+    """One :class:`~stagegym.data.Dataset` from an HDF5 file or a Minari dataset; a bad one is a usage error naming the fix."""
     from stagegym.data import DatasetError, load
 
     try:
         return load(path, **expect)
-    except (FileNotFoundError, DatasetError) as exc:
+    except (FileNotFoundError, DatasetError, ImportError) as exc:
         raise typer.BadParameter(str(exc)) from exc
 
 
@@ -56,7 +57,7 @@ def _feature_kwargs(feature: str, tcn_steps: int | None, cnn_size: int | None) -
 def fit_cmd(
     ctx: typer.Context,
     name: str = typer.Argument(..., metavar="NAME", help="Reward plugin to fit (e.g. stage-terminal, tcn); its options follow as flags."),
-    data: Path | None = typer.Option(None, "--data", "-d", help="Demonstrations (`stagegym demos collect`)."),
+    data: str | None = typer.Option(None, "--data", "-d", help="Demonstrations (`stagegym demos collect`): HDF5 file, Minari dataset folder or minari:<id>."),
     out: Path | None = typer.Option(None, "--out", "-o", help="Model file to write."),
     threads: int | None = typer.Option(None, help="torch CPU threads."),
 ) -> None:
@@ -125,7 +126,7 @@ def _confusion_table(title: str, matrix: np.ndarray, names: list[str]) -> Table:
 @app.command("eval")
 def eval_cmd(
     model_path: Path = typer.Argument(..., metavar="MODEL", help="A model written by `stagegym rewards fit` (any plugin)."),
-    data: Path = typer.Option(..., "--data", "-d", help="Held-out demonstrations: same env and image, seeds the model was not fitted on."),
+    data: str = typer.Option(..., "--data", "-d", help="Held-out demonstrations (HDF5 file, Minari folder or minari:<id>): same env and image, seeds the model was not fitted on."),
     ladder_noise: str = typer.Option(",".join(f"{x:g}" for x in (0.3, 1.0, 3.0)), help="Action noise of the extra expert rungs of the policy ladder (comma list; '' for none)."),
     ladder_episodes: int = typer.Option(3, help="Episodes per extra rung."),
     allow_overlap: bool = typer.Option(False, "--allow-overlap", help="Evaluate even if DATA shares seeds with the training data (the numbers are then in-sample)."),
@@ -168,7 +169,7 @@ def eval_cmd(
     t0 = time.perf_counter()
     extra = noisy_expert_episodes(ds, noises, ladder_episodes, avoid=model.train_seeds) if noises and ladder_episodes > 0 else []
     rep = evaluate(model, ds, extra=extra, train_seeds=train)
-    title = f"{name} ({model_path.name}) on {data.name}: {ds.summary()}, {time.perf_counter() - t0:.0f} s"
+    title = f"{name} ({model_path.name}) on {Path(data).name}: {ds.summary()}, {time.perf_counter() - t0:.0f} s"
     text = rep.markdown(title)
     console.print(Markdown(text))
     plot = plot if plot is not None else model_path.with_suffix(".png")
@@ -184,7 +185,7 @@ def eval_cmd(
         json_out.write_text(json.dumps(doc, indent=1))
 
 
-def _paper_protocol(model: Any, ds: Any, folds: int, repeats: int, seed: int, data: Path) -> dict[str, Any]:
+def _paper_protocol(model: Any, ds: Any, folds: int, repeats: int, seed: int, data: str) -> dict[str, Any]:
     """The stage-terminal paper's protocol on ``ds`` (k-fold CV by episode, repeated), printed; its summary."""
     from stagegym.wrappers.stage_terminal import StageTerminalModel, cross_validate
 
@@ -195,7 +196,7 @@ def _paper_protocol(model: Any, ds: Any, folds: int, repeats: int, seed: int, da
     t0 = time.perf_counter()
     rep = cross_validate(ds, model.config, folds=folds, repeats=repeats, seed=seed)
     cfg = model.config
-    table = Table(title=f"{data.name}: {folds}-fold cross-validation x {repeats} (split by episode), {time.perf_counter() - t0:.0f} s")
+    table = Table(title=f"{Path(data).name}: {folds}-fold cross-validation x {repeats} (split by episode), {time.perf_counter() - t0:.0f} s")
     for col in ("metric", "mean [%]", "std [%]"):
         table.add_column(col, justify="right" if col != "metric" else "left")
     labels = {
@@ -217,7 +218,7 @@ def _paper_protocol(model: Any, ds: Any, folds: int, repeats: int, seed: int, da
 
 @app.command("table")
 def table_cmd(
-    data: Path = typer.Option(..., "--data", "-d", help="Demonstrations (`stagegym demos collect`)."),
+    data: str = typer.Option(..., "--data", "-d", help="Demonstrations (`stagegym demos collect`): HDF5 file, Minari dataset folder or minari:<id>."),
     features: str = typer.Option("hog,cnn,tcn,depth", help="Comma-separated features."),
     classifiers: str = typer.Option("knn,svm,rf", help="Comma-separated classifiers."),
     out: Path | None = typer.Option(None, "--out", "-o", help="Write the markdown here (also printed)."),

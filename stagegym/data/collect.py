@@ -64,7 +64,7 @@ def collect(
     env_id: str,
     episodes: int,
     negatives: int,
-    out: str | Path,
+    out: str | Path | None,
     *,
     seed: int = 0,
     width: int = 64,
@@ -81,14 +81,18 @@ def collect(
     exclude_seeds: Sequence[Sequence[int]] | None = None,
     progress: bool = True,
     on_episode: Callable[[int, Episode], None] | None = None,
+    format: str = "hdf5",
+    minari_id: str | None = None,
 ) -> CollectStats:
-    """Record ``episodes`` expert episodes and ``negatives`` negative episodes of ``env_id`` to ``out`` (HDF5).
+    """Record ``episodes`` expert episodes and ``negatives`` negative episodes of ``env_id`` to ``out`` (HDF5),
+    or as a Minari dataset (``format="minari"``).
 
     Args:
         env_id: a registered id (``stagegym/PushBall-v0``).
         episodes: number of expert demonstrations to keep.
         negatives: number of negative episodes (mistake modes and random actions, see :func:`negative_plan`).
-        out: the file to write (see :mod:`stagegym.data.dataset` for the layout).
+        out: the file to write (see :mod:`stagegym.data.dataset` for the layout); with ``format="minari"``
+            the Minari datasets folder to write into (None: Minari's own, ``$MINARI_DATASETS_PATH``).
         seed: episode ``i`` (in recording order, retries included) is reset with ``seed + i``.
         width, height, camera: the observation camera's image (the env's ``width``/``height``/``camera``).
         noise: Gaussian action noise of the expert demonstrations (it widens the states seen).
@@ -105,11 +109,17 @@ def collect(
             seeds it may use (``seed`` up to one per planned episode plus ``max_tries`` retries) overlap.
         progress: show a progress bar.
         on_episode: called with ``(position, episode)`` after each episode is written and flushed.
+        format: ``"hdf5"`` (one file) or ``"minari"`` (a folder Minari opens, :mod:`stagegym.data.minari_io`).
+        minari_id: the Minari dataset id (default ``stagegym/<Task>/<expert|mixed>-v0``).
     """
     import stagegym  # noqa: F401  (registers the ids)
 
     if episodes < 0:
         raise ValueError(f"episodes must be >= 0, got {episodes}")
+    if format not in ("hdf5", "minari"):
+        raise ValueError(f"format must be 'hdf5' or 'minari', got {format!r}.")
+    if format == "hdf5" and out is None:
+        raise ValueError("an HDF5 collection needs an output file (--out DATA.h5).")
     kwargs = dict(env_kwargs or {})
     for key in ("obs_mode", "depth", "width", "height", "camera"):
         if key in kwargs:
@@ -150,7 +160,16 @@ def collect(
     expert_failures = 0
     kinds: dict[str, int] = {}
     next_seed = seed
-    with DatasetWriter(out, meta, overwrite=overwrite) as writer, _Progress(progress, len(plan), env_id) as bar:
+    if format == "minari":
+        from stagegym.data.minari_io import MinariWriter, dataset_id, default_kind
+
+        ident = minari_id or dataset_id(task.env_id, default_kind(plan))
+        writer: Any = MinariWriter(meta, ident, root=out, observation_space=env.observation_space, action_space=env.action_space,
+                                   overwrite=overwrite)  # fmt: skip
+        out = writer.folder
+    else:
+        writer = DatasetWriter(out, meta, overwrite=overwrite)
+    with writer, _Progress(progress, len(plan), env_id) as bar:
         position = 0
         for kind in plan:
             while True:

@@ -445,7 +445,12 @@ class DatasetWriter:
 
 
 def read_seed_ranges(path: str | Path) -> list[list[int]]:
-    """The seed ranges of a demonstrations file's episodes from their attributes alone (no arrays read)."""
+    """The seed ranges of a demonstrations file's episodes from their attributes alone (no arrays read);
+    a Minari dataset (folder or ``minari:<id>``) too."""
+    from stagegym.data.minari_io import is_minari_source, read_minari_seed_ranges
+
+    if is_minari_source(path):
+        return read_minari_seed_ranges(path)
     ds = load(path, episodes=[], load_state=False)  # checks the file and its metadata
     del ds
     with _h5py().File(Path(path), "r") as f:
@@ -461,17 +466,32 @@ def load(
     episodes: Sequence[int] | None = None,
     load_state: bool = True,
 ) -> Dataset:
-    """Read a demonstrations file written by :func:`stagegym.data.collect`.
+    """Read a demonstrations file written by :func:`stagegym.data.collect`, or a Minari dataset written by
+    stagegym (its folder, or ``minari:<id>`` for one in Minari's datasets folder; see
+    :mod:`stagegym.data.minari_io`): either way one :class:`Dataset`.
 
     ``expect_env_id``, ``expect_size`` (``(width, height)``) and ``expect_camera`` guard against
     training a reward on frames of another task or another resolution (a model fitted on those would
     run but score nonsense): a mismatch raises :class:`DatasetMismatchError` saying what to collect.
     ``episodes`` reads only the episodes at those positions.
     """
+    from stagegym.data.minari_io import is_minari_source, load_minari
+
+    if is_minari_source(path):
+        return load_minari(path, expect_env_id=expect_env_id, expect_size=expect_size, expect_camera=expect_camera, episodes=episodes,
+                           load_state=load_state)  # fmt: skip
     h5py = _h5py()
     path = Path(path)
     if not path.exists():
-        raise FileNotFoundError(f"no dataset at {path}; make one with `stagegym demos collect ENV_ID --out {path}`.")
+        raise FileNotFoundError(
+            f"no dataset at {path}; make one with `stagegym demos collect ENV_ID --out {path}` (a Minari dataset: pass its "
+            "folder, or minari:<id> for one in Minari's datasets folder)."
+        )
+    if path.is_dir():
+        raise DatasetError(
+            f"{path} is a folder but not a Minari dataset (no metadata.json in it or in its data/); pass an HDF5 file "
+            "from `stagegym demos collect` or a Minari dataset folder."
+        )
     if not h5py.is_hdf5(path):
         raise DatasetError(f"{path} is not an HDF5 file (truncated or another format); re-collect it with `stagegym demos collect`.")
     try:
@@ -480,7 +500,7 @@ def load(
         raise DatasetError(f"{path}: cannot open the HDF5 file ({exc}); it may be corrupt or still being written.") from exc
     with f:
         meta = DatasetMeta.from_attrs(f.attrs, path)
-        _check_expected(meta, path, expect_env_id, expect_size, expect_camera)
+        check_expected(meta, path, expect_env_id, expect_size, expect_camera)
         if "episodes" not in f:
             raise DatasetError(f"{path}: no /episodes group; the file is not a complete stagegym dataset.")
         group = f["episodes"]
@@ -500,7 +520,8 @@ def load(
     return Dataset(meta, eps, path, complete)
 
 
-def _check_expected(meta: DatasetMeta, path: Path, env_id: str | None, size: tuple[int, int] | None, camera: str | None) -> None:
+def check_expected(meta: DatasetMeta, path: Path, env_id: str | None, size: tuple[int, int] | None, camera: str | None) -> None:
+    """Refuse a dataset of another env, image size or camera than expected (:class:`DatasetMismatchError`, naming the fix)."""
     fix = "collect one with `stagegym demos collect {env} --width {w} --height {h}`"
     if env_id is not None and meta.env_id != env_id:
         w, h = size if size is not None else meta.size
