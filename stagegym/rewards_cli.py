@@ -135,6 +135,7 @@ def eval_cmd(
     repeats: int = typer.Option(5, help="--cv: repeats of the k-fold split."),
     seed: int = typer.Option(0, help="--cv: seed of the splits."),
     plot: Path | None = typer.Option(None, help="PNG of the potential against time by episode kind (default: MODEL with .png)."),
+    curves: Path | None = typer.Option(None, help="PNG grid: reward and predicted stage vs true stage, one column per episode kind (default: MODEL with .curves.png)."),
     markdown: Path | None = typer.Option(None, "--markdown", help="Write the report as markdown here."),
     json_out: Path | None = typer.Option(None, "--json", help="Write the numbers as JSON here."),
     threads: int | None = typer.Option(None, help="torch CPU threads."),
@@ -145,6 +146,7 @@ def eval_cmd(
 
     from stagegym.wrappers.base import load_model_file
     from stagegym.wrappers.quality import SeedOverlapError, check_heldout, evaluate, noisy_expert_episodes, plot_potentials
+    from stagegym.wrappers.quality_plots import plot_episode_grid
 
     _torch_threads(threads)
     try:
@@ -174,7 +176,10 @@ def eval_cmd(
     console.print(Markdown(text))
     plot = plot if plot is not None else model_path.with_suffix(".png")
     plot_potentials(rep, plot, title=f"{ds.meta.env_id}: {name} potential on held-out episodes")
-    console.print(f"plot: {plot}")
+    curves = curves if curves is not None else model_path.with_suffix(".curves.png")
+    plot_episode_grid(rep.examples, ds.meta.stage_names, curves,
+                      title=f"{ds.meta.env_id}: {name} reward and stage estimate on held-out episodes, one per kind")  # fmt: skip
+    console.print(f"plots: {plot}, {curves}")
     doc: dict[str, Any] = {"model": str(model_path), "plugin": name, "data": str(data), "heldout": rep.summary()}
     if cv:
         doc["cv"] = _paper_protocol(model, ds, folds, repeats, seed, data)

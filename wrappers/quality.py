@@ -32,6 +32,7 @@ import numpy as np
 
 from stagegym.contracts import RewardModel, RewardOutput
 from stagegym.data.dataset import seed_ranges
+from stagegym.wrappers.quality_plots import kind_examples
 
 
 # ---------------------------------------------------------------------- metric functions
@@ -219,6 +220,9 @@ class QualityReport:
     notes: list[str] = field(default_factory=list)
     #: the predicted potential of every episode by ladder rung (for plots; not in :meth:`summary`)
     traces: dict[str, list[np.ndarray]] = field(default_factory=dict, repr=False)
+    #: the first held-out episode of each kind with the model's reward and stage estimate on it
+    #: (:func:`stagegym.wrappers.quality_plots.plot_episode_grid`; not in :meth:`summary`)
+    examples: list[Any] = field(default_factory=list, repr=False)
 
     @property
     def auroc_min(self) -> float:
@@ -340,6 +344,7 @@ def evaluate(model: RewardModel, dataset: Any, *, extra: Sequence[Any] = (), tra
         env_id=dataset.meta.env_id, stage_names=names, frames=int(sum(ep.num_frames for ep in episodes)), episodes=len(episodes),
         stage_accuracy=acc, stage_accuracy_per_stage=per, confusion=conf, voc=voc_mean, voc_per_episode=[float(v) for v in vocs],
         returns=returns, auroc=aucs, expert_above_all=above, ladder=ladder, kendall=tau, epic=epic, notes=notes, traces=traces,
+        examples=kind_examples(dataset.episodes, outs[: len(dataset.episodes)]),
     )  # fmt: skip
 
 
@@ -357,8 +362,8 @@ def plot_potentials(report: QualityReport, path: Any, *, title: str = "") -> Non
     for i, (rung, arrays) in enumerate(report.traces.items()):
         for j, phi in enumerate(arrays):
             ax.plot(np.arange(len(phi)), phi, color=colours(i % 10), alpha=0.6, lw=1, label=rung if j == 0 else None)
-    ax.set_xlabel("step")
-    ax.set_ylabel("predicted potential")
+    ax.set_xlabel("step (control steps)")
+    ax.set_ylabel("predicted potential (0 = start, 1 = all stages done)")
     ax.set_ylim(-0.02, 1.02)
     ax.set_title(title or f"{report.env_id}: predicted potential on held-out episodes", fontsize=9)
     ax.legend(fontsize=7, loc="upper right")

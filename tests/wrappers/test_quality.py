@@ -159,8 +159,14 @@ def test_rewards_eval_refuses_training_data_and_reports_heldout(model, train_pat
     assert res.exit_code == 2 and "not held-out data" in text and "--disjoint-from" in text
     out = tmp_path / "q.json"
     res = runner.invoke(rewards_app, ["eval", str(path), "--data", str(heldout_path), "--ladder-noise", "1.0", "--ladder-episodes", "2",
-                                      "--json", str(out), "--markdown", str(tmp_path / "q.md"), "--plot", str(tmp_path / "q.png")])  # fmt: skip
+                                      "--json", str(out), "--markdown", str(tmp_path / "q.md"), "--plot", str(tmp_path / "q.png"),
+                                      "--curves", str(tmp_path / "c.png")])  # fmt: skip
     assert res.exit_code == 0, res.output
+    import imageio.v3 as iio
+
+    grid = iio.imread(tmp_path / "c.png")
+    # one column per held-out kind (expert, knock, short, random): at least 4 x 3.2 inches at 110 dpi
+    assert grid.shape[1] == round(4 * 3.2 * 110) and grid.shape[0] == round(4.6 * 110)
     doc = json.loads(out.read_text())["heldout"]
     assert doc["episodes"] == 6 + 2 and doc["expert_above_all"] is True
     assert {r["policy"] for r in doc["ladder"]} == {"expert@0.05", "expert@1", "mistake:knock", "mistake:short", "random"}
@@ -184,3 +190,29 @@ def test_proprio_reads_the_robot_state_and_fixes_what_one_frame_cannot_show(mode
         pro.score_episode({"pixels": ep.pixels})
     with_state, without = evaluate(again, held), evaluate(model, held)
     assert with_state.stage_accuracy > without.stage_accuracy + 0.08 and with_state.expert_above_all
+
+
+def test_examples_are_the_first_episode_of_each_kind_with_its_curves(model, heldout_path):
+    from stagegym.wrappers.quality_plots import draw_episode_curves, figure, plot_episode_grid
+
+    held = load(heldout_path)
+    rep = evaluate(model, held)
+    kinds = list(dict.fromkeys(ep.kind for ep in held))
+    assert [c.kind for c in rep.examples] == kinds == ["expert", "mistake:knock", "mistake:short", "random"]
+    for c in rep.examples:
+        ep = next(e for e in held if e.kind == c.kind)
+        assert c.seed == ep.seed and len(c.reward) == len(c.predicted) == len(c.true_stage) == ep.num_frames
+        np.testing.assert_array_equal(c.true_stage, ep.stage)
+        assert c.episode_return == pytest.approx(rep.returns[c.kind][0])
+    fig = figure(4, 3)
+    ax_r, ax_s = fig.add_subplot(211), fig.add_subplot(212)
+    expert = rep.examples[0]
+    draw_episode_curves(ax_r, ax_s, expert.reward, expert.predicted, expert.true_stage, held.meta.stage_names)
+    labels = {line.get_label(): line for line in ax_s.get_lines()}
+    assert {"true stage", "predicted stage", "all stages done"} <= set(labels)
+    # the true curve is "stage being worked on": capped at the last stage once all are done
+    assert labels["true stage"].get_ydata().max() == 2 and ax_r.get_lines()[0].get_label() == "learned reward"
+    assert [t.get_text() for t in ax_s.get_yticklabels()] == ["0 start_pose", "1 push", "2 retract"]
+    assert ax_s.get_xlabel() == "step (control steps)" and ax_r.get_ylabel() == "reward / step"
+    with pytest.raises(ValueError, match="no episodes to plot"):
+        plot_episode_grid([], held.meta.stage_names, "x.png", title="t")
