@@ -221,6 +221,14 @@ class StageEnv(gym.Env, EzPickle, ABC):
         """A scripted expert for the current episode (make it after ``reset``); ``mistake`` names a failure
         mode that fails one stage on purpose (the negatives reward models must learn to reject)."""
 
+    @classmethod
+    def _batched_hooks(cls) -> type | None:
+        """The family's vectorised hooks for the batched vector env (a subclass of
+        ``stagegym.envs.vector.BatchedHooks``), or None: then the batched env runs this class's own
+        per-env hooks in Python for each env while the physics of all envs still runs batched on
+        MuJoCo's threads, which is exact for any family."""
+        return None
+
     def _after_physics(self) -> None:
         """Called after each control step's physics, before stage checks (e.g. to latch events)."""
 
@@ -298,6 +306,13 @@ class StageEnv(gym.Env, EzPickle, ABC):
         """Physics, divergence check and stage tracking of one control step (see :meth:`simulate`)."""
         self._apply_action(action)
         self._simulate()
+        return self._track_step()
+
+    def _track_step(self) -> tuple[int, bool]:
+        """Everything a control step does after its physics: step count, divergence check, the
+        ``_after_physics`` hook, stage tracking and the potential. Split from :meth:`_advance` so that the
+        batched vector env (``stagegym.envs.vector``), which runs the physics of many envs on MuJoCo's
+        threads, finishes each env's step with this very code."""
         self._elapsed += 1
         unstable = self._physics_diverged()
         completed = -1
@@ -543,16 +558,17 @@ class StageEnv(gym.Env, EzPickle, ABC):
     def _get_obs(self):
         if self.obs_mode == "state":
             return self._state_obs()
-        if self.depth:
-            rgb, depth = self._obs_renderer.rgb_depth(self.data)
-            np.minimum(depth, self.max_depth, out=depth)
-        else:
-            rgb, depth = self._obs_renderer.rgb(self.data), None
-        if self.obs_mode == "pixels" and depth is None:
-            return rgb
-        obs: dict[str, np.ndarray] = {"pixels": rgb}
-        if depth is not None:
-            obs["depth"] = depth
+        obs = self._image_obs()
+        if self.obs_mode == "pixels" and not self.depth:
+            return obs["pixels"]
         if self.obs_mode == "pixels+state":
             obs["state"] = self._state_obs()
         return obs
+
+    def _image_obs(self) -> dict[str, np.ndarray]:
+        """The camera part of a pixel observation: ``pixels`` and, with ``depth=True``, ``depth``."""
+        if self.depth:
+            rgb, depth = self._obs_renderer.rgb_depth(self.data)
+            np.minimum(depth, self.max_depth, out=depth)
+            return {"pixels": rgb, "depth": depth}
+        return {"pixels": self._obs_renderer.rgb(self.data)}

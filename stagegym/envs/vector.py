@@ -1,0 +1,422 @@
+"""StageVectorEnv: N envs of one task in one process, their physics on MuJoCo's threads.
+
+``gym.make_vec("stagegym/PushBall-v0", num_envs=8, vectorization_mode="vector_entry_point")`` builds one
+(every stagegym id registers it as its ``vector_entry_point``). Why not Gymnasium's ``AsyncVectorEnv``:
+one control step of an ABB task is ~0.7 ms, and the pipe round trip plus pickling per step eats a core;
+on 2 cores ``AsyncVectorEnv`` is slower than one env. Here the N envs live in one process, split in
+``num_threads`` shards; each shard's physics is one persistent ``mujoco.batch.Batch`` that releases the
+GIL, and shard k > 0 runs on a persistent thread of its own, so one shard's Python overlaps the others'
+physics.
+
+Exactness: env i of a StageVectorEnv gives bit for bit what ``gym.make(id)`` gives with the same seeds
+and actions (observations, rewards, terminated/truncated, infos, through resets; tests check it). The
+per-env Python is the env class's own code (``_apply_action``, ``_track_step``, ``_get_obs``, ``reset``)
+run on an env that holds exactly the single env's ``MjData``; a family may add vectorised hooks
+(:class:`BatchedHooks`, returned by its ``_batched_hooks``) for the controller and the state observation,
+which must give the same bits (the ABB family's do).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space, create_empty_array
+
+from stagegym.envs.base import StageEnv, env_reward
+from stagegym.sim.batched import PhysicsShard, ShardPool
+
+
+class BatchedHooks:
+    """A family's per-shard hooks over several envs at once; this base runs each env's own hooks.
+
+    A subclass overrides :meth:`apply_actions` and :meth:`state_obs` with array operations over the
+    shard's envs and must reproduce the per-env hooks bit for bit. ``envs`` are the shard's envs, whose
+    ``data`` holds the current physics of each (fetched after every step).
+    """
+
+    def __init__(self, envs: Sequence[StageEnv]) -> None:
+        self.envs = list(envs)
+
+    def apply_actions(self, ids: np.ndarray, actions: np.ndarray) -> None:
+        """Turn validated, clipped float64 actions (one row per env of ``ids``) into controls."""
+        envs = self.envs
+        for j, action in zip(ids.tolist(), actions):
+            envs[j]._apply_action(action)
+
+    def state_obs(self, ids: np.ndarray, out: np.ndarray) -> None:
+        """Write the float32 state observation of the envs ``ids`` into the rows of ``out``."""
+        envs = self.envs
+        for row, j in enumerate(ids.tolist()):
+            out[row] = envs[j]._state_obs()
+
+    def after_reset(self, j: int) -> None:
+        """Env ``j`` was just reset (a subclass refreshes what it keeps per env)."""
+
+
+class StageVectorEnv(VectorEnv):
+    """``num_envs`` copies of a stagegym task, stepped together.
+
+    Arguments: ``env_class`` (a :class:`StageEnv` subclass) or the id it is registered under, ``num_envs``,
+    ``max_episode_steps`` (default: the task's, as ``gym.make`` applies it), ``autoreset_mode``
+    (``AutoresetMode.NEXT_STEP``, the Gymnasium default, or ``SAME_STEP``: the final observation and info
+    in ``info["final_obs"]`` / ``info["final_info"]``), ``num_threads`` (shards; default: the CPU count,
+    at most ``num_envs``) and the env's own kwargs (``obs_mode``, ``width``, ``reward_type``, ...).
+
+    ``reset(seed=s)`` seeds env i with ``s + i`` (or a list, one per env), as ``SyncVectorEnv`` does;
+    ``options={"reset_mask": mask}`` resets only some. ``info`` holds the single env's ground-truth keys
+    as arrays with their ``_key`` masks. A diverging env truncates alone (``info["sim_unstable"]``).
+    ``close()`` stops the threads and frees the GL contexts.
+    """
+
+    def __init__(
+        self,
+        env_class: type[StageEnv] | str,
+        num_envs: int,
+        *,
+        max_episode_steps: int | None = None,
+        autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+        num_threads: int | None = None,
+        **env_kwargs: Any,
+    ) -> None:
+        if isinstance(env_class, str):
+            env_class = _class_of(env_class)
+        if not (isinstance(env_class, type) and issubclass(env_class, StageEnv)):
+            raise TypeError(f"StageVectorEnv needs a StageEnv subclass or its id; got {env_class!r}.")
+        if not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
+            raise ValueError(f"num_envs must be a positive integer; got {num_envs!r}.")
+        mode = autoreset_mode if isinstance(autoreset_mode, AutoresetMode) else AutoresetMode(autoreset_mode)
+        if mode == AutoresetMode.DISABLED:
+            raise ValueError("autoreset_mode=DISABLED is not supported; use NEXT_STEP (default) or SAME_STEP.")
+        threads = (os.cpu_count() or 1) if num_threads is None else int(num_threads)
+        if threads < 1:
+            raise ValueError(f"num_threads must be >= 1; got {num_threads!r}.")
+        self.num_envs = int(num_envs)
+        self.autoreset_mode = mode
+        self.envs: list[StageEnv] = [env_class(**env_kwargs) for _ in range(self.num_envs)]
+        first = self.envs[0]
+        self.task = first.task
+        self.max_episode_steps = int(max_episode_steps if max_episode_steps is not None else first.task.max_episode_steps)
+        self.render_mode = first.render_mode
+        self.metadata = {**first.metadata, "autoreset_mode": mode}
+        self.single_observation_space = first.observation_space
+        self.single_action_space = first.action_space
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self.frame_skip = first.frame_skip
+
+        # shards: contiguous slices, as even as possible
+        n_shards = max(1, min(threads, self.num_envs))
+        bounds = np.linspace(0, self.num_envs, n_shards + 1).round().astype(int)
+        self._slices = [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]
+        self._shards = [PhysicsShard([e.model for e in self.envs[s]]) for s in self._slices]
+        hooks_cls = env_class._batched_hooks() or BatchedHooks
+        self._hooks = [hooks_cls(self.envs[s]) for s in self._slices]
+        self._pool = ShardPool(n_shards)
+        self.num_threads = n_shards
+
+        n, stages = self.num_envs, self.task.num_stages
+        self._obs = create_empty_array(self.single_observation_space, n=n, fn=np.zeros)
+        self._rewards = np.zeros(n, dtype=np.float64)
+        self._terminated = np.zeros(n, dtype=np.bool_)
+        self._truncated = np.zeros(n, dtype=np.bool_)
+        self._stage = np.zeros(n, dtype=np.int64)
+        self._stages_done = np.zeros((n, stages), dtype=np.bool_)
+        self._completed = np.zeros(n, dtype=np.int64)
+        self._success = np.zeros(n, dtype=np.bool_)
+        self._potential = np.zeros(n, dtype=np.float64)
+        self._unstable = np.zeros(n, dtype=np.bool_)
+        self._autoreset = np.zeros(n, dtype=np.bool_)
+        self._started = False
+        self._final: dict[int, tuple[Any, dict[str, Any]]] = {}
+        low, high = self.single_action_space.low, self.single_action_space.high
+        self._act_low, self._act_high = low.astype(np.float64), high.astype(np.float64)
+        self.closed = False
+
+    # ------------------------------------------------------------------ gymnasium API
+    def reset(self, *, seed: int | Sequence[int | None] | None = None, options: dict[str, Any] | None = None):
+        self._check_open()
+        n = self.num_envs
+        if seed is None:
+            seeds: list[int | None] = [None] * n
+        elif isinstance(seed, (int, np.integer)):
+            seeds = [int(seed) + i for i in range(n)]
+        else:
+            seeds = list(seed)
+            if len(seeds) != n:
+                raise ValueError(f"reset(seed=[...]) needs one seed per env ({n}); got {len(seeds)}.")
+        options = dict(options or {})
+        mask = options.pop("reset_mask", None)
+        if options:
+            raise ValueError(f"reset() takes only the option 'reset_mask'; got {sorted(options)}.")
+        if mask is None:
+            mask = np.ones(n, dtype=np.bool_)
+        elif not (isinstance(mask, np.ndarray) and mask.dtype == np.bool_ and mask.shape == (n,) and mask.any()):
+            raise ValueError(f"options['reset_mask'] must be a numpy bool array of shape ({n},) with a True; got {mask!r}.")
+        elif not self._started and not mask.all():
+            raise ValueError("the first reset() must reset every env; pass no reset_mask.")
+        self._started = True
+        self._terminated[mask] = False
+        self._truncated[mask] = False
+        self._autoreset[mask] = False
+        ids = np.flatnonzero(mask)
+        self._pool.run(lambda k: self._reset_shard(k, ids, seeds))
+        return self._obs_copy(), self._infos(mask)
+
+    def step(self, actions: Any):
+        self._check_open()
+        if not self._started:
+            raise RuntimeError("call reset() on the vector env before step().")
+        resets = self._autoreset.copy() if self.autoreset_mode == AutoresetMode.NEXT_STEP else np.zeros(self.num_envs, bool)
+        act = self._check_actions(actions, ~resets)
+        self._final.clear()
+        self._pool.run(lambda k: self._step_shard(k, act, resets))
+        infos = self._infos(np.ones(self.num_envs, dtype=np.bool_))
+        if self.autoreset_mode == AutoresetMode.SAME_STEP and self._final:
+            final_obs = np.full(self.num_envs, None, dtype=object)
+            final_info: dict[str, Any] = {}
+            for i in sorted(self._final):
+                final_obs[i], info = self._final[i]
+                final_info = self._add_info(final_info, info, i)
+            infos["final_obs"] = final_obs
+            infos["_final_obs"] = final_obs != None  # noqa: E711 - elementwise
+            infos["final_info"] = final_info
+            infos["_final_info"] = infos["_final_obs"].copy()
+        self._autoreset = self._terminated | self._truncated
+        return self._obs_copy(), self._rewards.copy(), self._terminated.copy(), self._truncated.copy(), infos
+
+    def render(self) -> tuple[np.ndarray | None, ...] | None:
+        """The presentation frame of every env (``render_mode="rgb_array"``), rendered on each env's own shard thread."""
+        self._check_open()
+        if self.render_mode is None:
+            gym.logger.warn("StageVectorEnv.render() called without a render_mode; pass render_mode='rgb_array'.")
+            return None
+        frames: list[Any] = [None] * self.num_envs
+
+        def shard(k: int) -> None:
+            s = self._slices[k]
+            for i in range(s.start, s.stop):
+                frames[i] = self.envs[i].render()
+
+        self._pool.run(shard)
+        return tuple(frames)
+
+    def close_extras(self, **kwargs: Any) -> None:
+        if getattr(self, "_pool", None) is None or self._pool.closed:
+            return
+
+        def shard(k: int) -> None:  # GL contexts are freed on the thread that made them current
+            for env in self.envs[self._slices[k]]:
+                env.close()
+
+        try:
+            self._pool.run(shard)
+        finally:
+            self._pool.close()
+
+    @property
+    def threads_alive(self) -> int:
+        """Worker threads still running (0 after ``close()``)."""
+        return self._pool.threads_alive
+
+    def call(self, name: str, *args: Any, **kwargs: Any) -> tuple[Any, ...]:
+        """Call method ``name`` (or read attribute ``name``) of every env (on the caller's thread)."""
+        out = []
+        for env in self.envs:
+            attr = getattr(env, name)
+            out.append(attr(*args, **kwargs) if callable(attr) else attr)
+        return tuple(out)
+
+    def get_attr(self, name: str) -> tuple[Any, ...]:
+        return tuple(getattr(env, name) for env in self.envs)
+
+    def set_attr(self, name: str, values: Any) -> None:
+        if not isinstance(values, (list, tuple)):
+            values = [values] * self.num_envs
+        if len(values) != self.num_envs:
+            raise ValueError(f"set_attr needs one value per env ({self.num_envs}); got {len(values)}.")
+        for env, value in zip(self.envs, values):
+            setattr(env, name, value)
+
+    # ------------------------------------------------------------------ shards
+    def _reset_shard(self, k: int, ids: np.ndarray, seeds: list[int | None]) -> None:
+        s = self._slices[k]
+        for i in ids[(ids >= s.start) & (ids < s.stop)].tolist():
+            self._reset_one(k, i, seeds[i])
+
+    def _reset_one(self, k: int, i: int, seed: int | None) -> None:
+        env = self.envs[i]
+        j = i - self._slices[k].start
+        obs, info = env.reset(seed=seed)
+        self._shards[k].load(j, env.data)
+        self._hooks[k].after_reset(j)
+        self._write_obs(i, obs)
+        self._write_info(i, info)
+        self._rewards[i] = 0.0
+        self._terminated[i] = self._truncated[i] = False
+
+    def _step_shard(self, k: int, act: np.ndarray, resets: np.ndarray) -> None:
+        s = self._slices[k]
+        shard, hooks = self._shards[k], self._hooks[k]
+        envs = self.envs[s]
+        local_resets = np.flatnonzero(resets[s])
+        ids = np.flatnonzero(~resets[s]).astype(np.int32)
+        if len(ids):
+            previous = [envs[j]._potential for j in ids.tolist()]
+            hooks.apply_actions(ids, act[s][ids])
+            for j in ids.tolist():
+                shard.push(j, envs[j].data)
+            shard.step(None if len(ids) == len(envs) else ids, self.frame_skip)
+            state_rows = None
+            if self._state_in_obs:
+                state_rows = np.empty((len(ids), self.single_state_dim), dtype=np.float32)
+            tracked = []
+            for j in ids.tolist():
+                env = envs[j]
+                shard.fetch(j, env.data)
+                env._tick += 1
+                tracked.append(env._track_step())
+            if state_rows is not None:
+                hooks.state_obs(ids, state_rows)
+            for row, (j, (completed, unstable), before) in enumerate(zip(ids.tolist(), tracked, previous)):
+                self._finish_one(s.start + j, envs[j], completed, unstable, before, None if state_rows is None else state_rows[row])
+        for j in local_resets.tolist():
+            self._reset_one(k, s.start + j, None)
+
+    def _finish_one(self, i: int, env: StageEnv, completed: int, unstable: bool, previous: float, state: np.ndarray | None) -> None:
+        """The rest of :meth:`StageEnv.step` and of Gymnasium's ``TimeLimit`` for env ``i``."""
+        terminated = bool(env._stages_done.all())
+        if terminated or unstable:
+            env._needs_reset = True
+        reward = env_reward(env.reward_type, completed, previous, env._potential)
+        obs = self._env_obs(env, state)
+        if unstable or not env._obs_finite(obs):
+            unstable, env._needs_reset = True, True
+            obs = env._safe_obs(obs)
+        truncated = unstable or env._elapsed >= self.max_episode_steps
+        info = env._info(completed, unstable=unstable)
+        if self.autoreset_mode == AutoresetMode.SAME_STEP and (terminated or truncated):
+            self._final[i] = (obs, info)
+            self._reset_one(self._shard_of(i), i, None)
+        else:
+            self._write_obs(i, obs)
+            self._write_info(i, info)
+        self._rewards[i] = reward
+        self._terminated[i] = terminated
+        self._truncated[i] = truncated
+
+    @staticmethod
+    def _env_obs(env: StageEnv, state: np.ndarray | None) -> Any:
+        """The env's observation, with the state part (if any) from the batched hooks."""
+        if env.obs_mode == "state":
+            return state
+        if env.obs_mode == "pixels":
+            return env._get_obs()
+        obs = env._image_obs()
+        obs["state"] = state
+        return obs
+
+    # ------------------------------------------------------------------ helpers
+    @property
+    def _state_in_obs(self) -> bool:
+        return self.envs[0].obs_mode in ("state", "pixels+state")
+
+    @property
+    def single_state_dim(self) -> int:
+        return int(self.envs[0]._state_dim())
+
+    def _shard_of(self, i: int) -> int:
+        for k, s in enumerate(self._slices):
+            if s.start <= i < s.stop:
+                return k
+        raise IndexError(i)
+
+    def _check_open(self) -> None:
+        if self.closed:
+            raise RuntimeError("this StageVectorEnv is closed; make a new one.")
+
+    def _check_actions(self, actions: Any, rows: np.ndarray) -> np.ndarray:
+        shape = (self.num_envs, *self.single_action_space.shape)
+        try:
+            arr = np.asarray(actions)
+        except Exception as exc:  # noqa: BLE001
+            raise ValueError(f"{self.task.env_id}: actions must be an array of shape {shape}; got {actions!r}.") from exc
+        if arr.dtype.kind not in "fiu":
+            raise ValueError(f"{self.task.env_id}: actions must be a real-valued float array of shape {shape} (e.g. np.float32); got dtype {arr.dtype}.")
+        if arr.shape != shape:
+            raise ValueError(f"{self.task.env_id}: actions must have shape {shape} (num_envs x action dim, see env.action_space); got {arr.shape}.")
+        arr = arr.astype(np.float64)
+        bad = ~np.isfinite(arr[rows])
+        if bad.any():
+            env_i = np.flatnonzero(rows)[np.flatnonzero(bad.any(axis=1))].tolist()
+            raise ValueError(f"{self.task.env_id}: actions of envs {env_i} contain NaN or inf; actions must be finite (out-of-range values are clipped).")
+        return np.minimum(np.maximum(arr, self._act_low), self._act_high)
+
+    def _write_obs(self, i: int, obs: Any) -> None:
+        if isinstance(self._obs, dict):
+            for key, value in obs.items():
+                self._obs[key][i] = value
+        else:
+            self._obs[i] = obs
+
+    def _write_info(self, i: int, info: dict[str, Any]) -> None:
+        self._stage[i] = info["stage"]
+        self._stages_done[i] = info["stages_done"]
+        self._completed[i] = info["stage_completed"]
+        self._success[i] = info["is_success"]
+        self._potential[i] = info["potential"]
+        self._unstable[i] = info["sim_unstable"]
+
+    def _infos(self, mask: np.ndarray) -> dict[str, Any]:
+        """The ground truth as Gymnasium's vector envs batch it: an array per key, a ``_key`` mask beside it."""
+        out: dict[str, Any] = {}
+        for key, values in (
+            ("stage", self._stage),
+            ("stages_done", self._stages_done),
+            ("stage_completed", self._completed),
+            ("is_success", self._success),
+            ("potential", self._potential),
+            ("sim_unstable", self._unstable),
+        ):
+            arr = values.copy()
+            if not mask.all():
+                arr[~mask] = 0
+            out[key] = arr
+            out[f"_{key}"] = mask.copy()
+        return out
+
+    def _obs_copy(self) -> Any:
+        if isinstance(self._obs, dict):
+            return {k: v.copy() for k, v in self._obs.items()}
+        return self._obs.copy()
+
+    def __repr__(self) -> str:
+        return f"StageVectorEnv({self.task.env_id}, num_envs={self.num_envs}, num_threads={self.num_threads})"
+
+
+def _class_of(env_id: str) -> type[StageEnv]:
+    spec = gym.spec(env_id)
+    entry = spec.entry_point
+    return gym.envs.registration.load_env_creator(entry) if isinstance(entry, str) else entry
+
+
+class VectorEntryPoint:
+    """The ``vector_entry_point`` of a registered stagegym id: builds a :class:`StageVectorEnv` of the
+    env class named by ``entry_point`` (imported on first use, like Gymnasium's string entry points)."""
+
+    def __init__(self, entry_point: str) -> None:
+        self.entry_point = entry_point
+
+    def __call__(self, num_envs: int = 1, **kwargs: Any) -> StageVectorEnv:
+        env_class = gym.envs.registration.load_env_creator(self.entry_point)
+        return StageVectorEnv(env_class, num_envs, **kwargs)
+
+    def __repr__(self) -> str:
+        return f"VectorEntryPoint({self.entry_point!r})"
+
+
+__all__ = ["BatchedHooks", "StageVectorEnv", "VectorEntryPoint"]

@@ -1,0 +1,148 @@
+"""Batched physics for many copies of one task: MuJoCo's own thread-safe batch, and a persistent pool.
+
+Why not ``mujoco.rollout``: a rollout restarts each simulation from an ``mjSTATE_FULLPHYSICS`` row and
+returns only that, so the solver's warm start (``qacc_warmstart``) of a step is lost before the next one
+and the batched envs drift from single envs after a few steps. ``mujoco.batch.Batch`` with
+``persistent=True`` keeps one ``MjData`` per simulation, saves and loads the whole
+``mjSTATE_INTEGRATION`` row (warm start included) and can stop a step after the velocity stage, exactly
+like :meth:`stagegym.envs.base.StageEnv._simulate` does. Its calls release the GIL.
+
+A :class:`PhysicsShard` is one such batch over a fixed slice of the envs; a :class:`ShardPool` runs one
+callable per shard on persistent threads (the calling thread takes shard 0), so that while one shard's
+Python (controller, stage checks, observations) holds the GIL, the other shards' physics runs.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import mujoco
+import mujoco.batch
+import numpy as np
+
+from stagegym.sim.state import STATE_SPEC
+
+_VEL = int(mujoco.mjtStage.mjSTAGE_VEL)
+_NONE = int(mujoco.mjtStage.mjSTAGE_NONE)
+
+
+class PhysicsShard:
+    """The physics of a few envs: one persistent ``mujoco.batch.Batch`` (one MjData per env), stepped on
+    the calling thread.
+
+    Each env keeps its own ``MjModel`` (``set_models``), so a family that edits its model at run time (a
+    heightfield, a mass) stays exact. The env's own ``MjData`` stays the place its Python hooks read and
+    write: :meth:`push` copies its state row (controls, mocap poses, ... and the warm start) in,
+    :meth:`fetch` copies the whole stepped ``MjData`` back out (about 5 us).
+    """
+
+    def __init__(self, models: Sequence[mujoco.MjModel]) -> None:
+        if not models:
+            raise ValueError("PhysicsShard needs at least one model.")
+        self.models = list(models)
+        self.batch = mujoco.batch.Batch(self.models[0], nsim=len(self.models), nthread=1, persistent=True)
+        self.batch.set_models(self.models)
+        self.state = self.batch.state  # (n, nstate) live rows, mjSTATE_INTEGRATION
+
+    def __len__(self) -> int:
+        return len(self.models)
+
+    def load(self, j: int, data: mujoco.MjData) -> None:
+        """Make simulation ``j`` a copy of ``data`` just after ``mj_forward`` (a fresh episode): the next
+        :meth:`step` starts with ``mj_step2``, as the single env's does."""
+        ids = np.array([j], dtype=np.int32)
+        self.batch.reset(ids, stage=_NONE)
+        mujoco.mj_getState(self.models[j], data, self.state[j], STATE_SPEC)
+        self.batch.forward(ids, stage=_VEL)
+
+    def push(self, j: int, data: mujoco.MjData) -> None:
+        """Copy the inputs an env's hooks wrote into its ``data`` (the whole state row) into simulation ``j``."""
+        mujoco.mj_getState(self.models[j], data, self.state[j], STATE_SPEC)
+
+    def step(self, ids: np.ndarray | None, nstep: int) -> None:
+        """``nstep`` substeps of simulations ``ids`` (None: all), ending after the velocity stage of the new
+        state (positions, contacts and Jacobians current, as after ``mj_step1``)."""
+        if ids is not None and len(ids) == 0:
+            return
+        self.batch.step(ids, nstep=nstep, stage=_VEL)
+
+    def fetch(self, j: int, data: mujoco.MjData) -> None:
+        """Copy simulation ``j``'s whole ``MjData`` into ``data``."""
+        self.batch.get_data(j, data)
+
+
+class ShardPool:
+    """Persistent worker threads, one per shard but the first (the calling thread runs shard 0).
+
+    :meth:`run` calls ``fn(k)`` for every shard ``k`` at once and returns their results in order; an
+    exception in any shard is raised in the caller after all shards finished. :meth:`close` stops and
+    joins the threads (the batched env's ``close()``), so no thread outlives its env.
+    """
+
+    def __init__(self, num_shards: int, name: str = "stagegym-shard") -> None:
+        if num_shards < 1:
+            raise ValueError(f"ShardPool needs at least one shard; got {num_shards}.")
+        self.num_shards = num_shards
+        self._tasks: list[queue.SimpleQueue] = [queue.SimpleQueue() for _ in range(num_shards - 1)]
+        self._done: queue.SimpleQueue = queue.SimpleQueue()
+        self._threads = [
+            threading.Thread(target=self._worker, args=(k + 1, q), name=f"{name}-{k + 1}", daemon=True)
+            for k, q in enumerate(self._tasks)
+        ]
+        for t in self._threads:
+            t.start()
+        self.closed = False
+
+    def _worker(self, k: int, tasks: queue.SimpleQueue) -> None:
+        while True:
+            fn = tasks.get()
+            if fn is None:
+                return
+            try:
+                self._done.put((k, True, fn(k)))
+            except BaseException as exc:  # noqa: BLE001 - handed to the caller, which re-raises
+                self._done.put((k, False, exc))
+
+    def run(self, fn: Callable[[int], Any]) -> list[Any]:
+        if self.closed:
+            raise RuntimeError("ShardPool.run after close(); make a new batched env.")
+        for q in self._tasks:
+            q.put(fn)
+        results: list[Any] = [None] * self.num_shards
+        errors: list[BaseException] = []
+        try:
+            results[0] = fn(0)
+        except BaseException as exc:  # noqa: BLE001
+            errors.append(exc)
+        for _ in self._tasks:
+            k, ok, value = self._done.get()
+            if ok:
+                results[k] = value
+            else:
+                errors.append(value)
+        if errors:
+            raise errors[0]
+        return results
+
+    def run_on(self, k: int, fn: Callable[[], Any]) -> Any:
+        """Run ``fn`` on shard ``k``'s thread alone (e.g. what must use that thread's GL contexts)."""
+        if k == 0:
+            return fn()
+        out = self.run(lambda s: fn() if s == k else None)
+        return out[k]
+
+    @property
+    def threads_alive(self) -> int:
+        return sum(t.is_alive() for t in self._threads)
+
+    def close(self) -> None:
+        if self.closed:
+            return
+        self.closed = True
+        for q in self._tasks:
+            q.put(None)
+        for t in self._threads:
+            t.join(timeout=10.0)
