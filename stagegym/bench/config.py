@@ -97,6 +97,10 @@ class BenchConfig:
     resume: bool = field(default=True, metadata=_help("Skip runs already recorded in --out (same env, reward, agent, seed, budget, episodes, kwargs)."))
     overwrite: bool = field(default=False, metadata=_help("Move an existing --out aside (to *.bak) and run the whole grid again."))
     report: bool = field(default=True, metadata=_help("Write the markdown/PNG report and print the table when the grid is done."))
+    videos: bool = field(
+        default=True,
+        metadata=_help("Record one evaluation episode per method and task (the lowest seed's first) as MP4 + GIF with reward and stage curves, for the report."),
+    )
     logs: bool = field(default=True, metadata=_help("Give each run a log folder (runs/<name>/logs/<run>) for the agent's own logs."))
     cache_dir: Path = field(
         default=Path("runs/cache"),
@@ -324,6 +328,9 @@ class RunSpec:
     reward_kwargs: dict[str, Any] = field(default_factory=dict, hash=False)
     #: agent-specific budget terms (``Budget.extras``)
     budget_extras: dict[str, Any] = field(default_factory=dict, hash=False)
+    #: where to write the video of the first evaluation episode (None: no video); not part of the key,
+    #: so turning videos on or off never makes a run another run
+    video_dir: str | None = field(default=None, hash=False, compare=False)
 
     @property
     def budget(self) -> dict[str, Any]:

@@ -27,7 +27,9 @@ import gymnasium as gym
 import numpy as np
 
 from stagegym.bench.config import RunSpec
+from stagegym.bench.methods import short_env
 from stagegym.bench.provenance import code_version, host_info
+from stagegym.bench.rollout_video import RolloutRecorder, video_stem
 from stagegym.bench.store import SCHEMA
 from stagegym.contracts import Obs, Policy, as_policy
 
@@ -80,23 +82,37 @@ class RunEnvFactory:
 
 
 # ---------------------------------------------------------------------- evaluation
-def evaluate(env: gym.Env, policy: Policy | Callable[[Obs], np.ndarray], seeds: list[int]) -> dict[str, Any]:
+def evaluate(
+    env: gym.Env, policy: Policy | Callable[[Obs], np.ndarray], seeds: list[int], *, recorder: RolloutRecorder | None = None
+) -> dict[str, Any]:
     """Play one episode per seed; return the run's metrics and per-episode details.
 
     ``policy.reset()`` is called after every ``env.reset``, so policies with episodic memory (a
-    scripted expert, a planner's warm start) never guess where an episode begins."""
+    scripted expert, a planner's warm start) never guess where an episode begins. A ``recorder`` sees
+    the first episode (frames, rewards, stages) for the report's video; its rendering time is not
+    counted in ``eval_steps_per_s``."""
     policy = as_policy(policy)
     n_stages = env.unwrapped.task.num_stages
     episodes: list[dict[str, Any]] = []
     steps = 0
+    render_s = 0.0
     t0 = time.perf_counter()
-    for s in seeds:
+    for i, s in enumerate(seeds):
         obs, info = env.reset(seed=int(s))
         policy.reset()
+        watch = recorder if i == 0 else None
+        if watch is not None:
+            t_render = time.perf_counter()
+            watch.reset(env, info)
+            render_s += time.perf_counter() - t_render
         rewards: list[float] = []
         while True:
             obs, reward, terminated, truncated, info = env.step(policy(obs))
             rewards.append(float(reward))
+            if watch is not None:
+                t_render = time.perf_counter()
+                watch.step(env, float(reward), info)
+                render_s += time.perf_counter() - t_render
             if terminated or truncated:
                 break
         steps += len(rewards)
@@ -112,7 +128,7 @@ def evaluate(env: gym.Env, policy: Policy | Callable[[Obs], np.ndarray], seeds: 
                 "sim_unstable": bool(info.get("sim_unstable", False)),
             }
         )
-    seconds = time.perf_counter() - t0
+    seconds = time.perf_counter() - t0 - render_s
     done = np.array([e["stages_done"] for e in episodes], dtype=bool).reshape(len(episodes), n_stages)
     stage_success = done.mean(axis=0)
     returns = np.array([e["return"] for e in episodes])
@@ -173,13 +189,16 @@ def execute_run(spec: RunSpec, *, log_root: str | None = None, config: dict[str,
         agent.learn(make_env, budget=budget, seed=spec.seed, log_dir=log_dir)
         train_s = time.perf_counter() - t_train
         env = make_env()
+        recorder = RolloutRecorder() if spec.video_dir else None
         try:
             record["stages"] = [s.name for s in env.unwrapped.task.stages]
             t_eval = time.perf_counter()
-            result = evaluate(env, agent.policy(env), spec.eval_seeds())
+            result = evaluate(env, agent.policy(env), spec.eval_seeds(), recorder=recorder)
             eval_s = time.perf_counter() - t_eval
         finally:
             env.close()
+        if recorder is not None:
+            record["rollout"] = _write_video(recorder, spec, result["episodes"][0])
         record.update(status="ok", metrics=result["metrics"], episodes=result["episodes"])
         record["agent_stats"] = dict(agent.stats)
         if agent.curve:
@@ -198,6 +217,23 @@ def execute_run(spec: RunSpec, *, log_root: str | None = None, config: dict[str,
         "finished": iso_time(time.time()),
     }
     return record
+
+
+def _write_video(recorder: RolloutRecorder, spec: RunSpec, episode: dict[str, Any]) -> dict[str, Any]:
+    """The run's first evaluation episode as MP4 + GIF (see :mod:`stagegym.bench.rollout_video`); a video
+    that cannot be written is noted in the record, never a failed run."""
+    learned = spec.reward not in ("sparse", "dense")
+    title = (f"{short_env(spec.env)}: {spec.agent} on {spec.reward} reward, seed {spec.seed}, eval episode {episode['seed']}: "
+             f"{'success' if episode['success'] else 'failure'}")  # fmt: skip
+    t0 = time.perf_counter()
+    try:
+        out = recorder.write(spec.video_dir, video_stem(spec.env, spec.reward, spec.agent), title=title,
+                             reward_label=f"{'learned' if learned else 'env'} reward ({spec.reward})")  # fmt: skip
+    except Exception as exc:  # noqa: BLE001 - e.g. no ffmpeg: the run's numbers still count
+        return {"error": f"{type(exc).__name__}: {exc}"}
+    finally:
+        recorder.close()
+    return {**out, "episode_seed": int(episode["seed"]), "seconds": time.perf_counter() - t0}
 
 
 def error_record(spec: RunSpec, exc: BaseException, config: dict[str, Any], backend: str) -> dict[str, Any]:

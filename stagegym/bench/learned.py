@@ -12,7 +12,9 @@ For every env of the grid and every reward of it whose plugin fits a model from 
   config (the plugin's defaults, or the grid's ``[reward_kwargs.<reward>.fit]`` table), so new data or
   another config makes another model and an unchanged one is reused;
 * ``<reward>-<Env>-<h>.quality.json``: :func:`stagegym.wrappers.quality.evaluate` of it on the held-out
-  set plus a ladder of noisier experts (hashing model and held-out bytes).
+  set plus a ladder of noisier experts (hashing model and held-out bytes), and ``....quality.png`` beside
+  it: the reward and stage estimate vs the true stage on one held-out episode of each kind (the figure
+  the report shows under the quality table).
 
 Files are written under a temporary name and renamed when complete, so a killed preparation leaves
 no half file that a later run would trust. A second run of the same grid finds everything and only
@@ -45,6 +47,8 @@ class LearnedReward:
     model_path: Path
     quality: dict[str, Any]
     seconds: dict[str, float] = field(default_factory=dict)
+    #: the held-out curves figure (:func:`stagegym.wrappers.quality_plots.plot_episode_grid`), if drawn
+    figure: Path | None = None
 
 
 def fittable(reward: str) -> bool:
@@ -115,6 +119,7 @@ def prepare(
     from stagegym.data import load, read_seed_ranges
     from stagegym.wrappers.base import load_reward_plugin
     from stagegym.wrappers.quality import evaluate, noisy_expert_episodes
+    from stagegym.wrappers.quality_plots import plot_episode_grid
 
     out: dict[tuple[str, str], LearnedReward] = {}
     pairs = needs_preparing(cfg)
@@ -134,20 +139,25 @@ def prepare(
         fitted_now = not model_path.exists()
         _atomic(model_path, lambda tmp: plugin.model(config).fit(load(train)).save(tmp))
         t2 = time.perf_counter()
-        qpath = model_path.with_suffix(f".{_digest(model_path, held)}.quality.json")
-        if qpath.exists():
+        qdigest = _digest(model_path, held)
+        qpath = model_path.with_suffix(f".{qdigest}.quality.json")
+        figure = model_path.with_suffix(f".{qdigest}.quality.png")
+        if qpath.exists() and figure.exists():
             quality = json.loads(qpath.read_text())
         else:
             model = plugin.model.load(model_path)
             ds = load(held)
             extra = noisy_expert_episodes(ds, LADDER_NOISE, ladder_episodes, avoid=model.train_seeds) if ladder_episodes else []
-            quality = evaluate(model, ds, extra=extra, train_seeds=model.train_seeds).summary()
+            rep = evaluate(model, ds, extra=extra, train_seeds=model.train_seeds)
+            quality = rep.summary()
+            title = f"{short}: {reward} reward and stage estimate on held-out seeds, one episode per kind"
+            _atomic(figure, lambda tmp: plot_episode_grid(rep.examples, ds.meta.stage_names, tmp, title=title))
             _atomic(qpath, lambda tmp: tmp.write_text(json.dumps(quality)))
         secs = {"demos_s": t1 - t0, "fit_s": t2 - t1, "quality_s": time.perf_counter() - t2}
         log(f"{reward} on {short}: {'fitted' if fitted_now else 'cached'} {model_path.name}; held-out stage accuracy "
             f"{quality['stage_accuracy']:.2f}, VOC {quality['voc']:.2f}, expert above all {quality['expert_above_all']} "
             f"({sum(secs.values()):.0f} s)")  # fmt: skip
-        out[(env, reward)] = LearnedReward(env, reward, model_path, quality, secs)
+        out[(env, reward)] = LearnedReward(env, reward, model_path, quality, secs, figure)
     return out
 
 
@@ -171,7 +181,8 @@ def quality_rows(prepared: dict[tuple[str, str], LearnedReward]) -> tuple[list[s
 
 def write_quality(prepared: dict[tuple[str, str], LearnedReward], path: Path) -> None:
     """``reward_quality.json`` beside the results: what the report shows first."""
-    doc = [{"env": p.env, "reward": p.reward, "model_path": str(p.model_path), "seconds": p.seconds, "quality": p.quality} for p in prepared.values()]
+    doc = [{"env": p.env, "reward": p.reward, "model_path": str(p.model_path), "seconds": p.seconds, "quality": p.quality,
+            "figure": str(p.figure) if p.figure else None} for p in prepared.values()]  # fmt: skip
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(doc, indent=1))
 
@@ -182,7 +193,9 @@ def read_quality(path: Path) -> dict[tuple[str, str], LearnedReward]:
         return {}
     out = {}
     for d in json.loads(path.read_text()):
-        out[(d["env"], d["reward"])] = LearnedReward(d["env"], d["reward"], Path(d["model_path"]), d["quality"], d.get("seconds", {}))
+        fig = d.get("figure")
+        out[(d["env"], d["reward"])] = LearnedReward(d["env"], d["reward"], Path(d["model_path"]), d["quality"], d.get("seconds", {}),
+                                                     Path(fig) if fig else None)  # fmt: skip
     return out
 
 

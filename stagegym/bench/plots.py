@@ -150,7 +150,8 @@ def plot_learning_curves(methods: list[str], envs: list[str], cells: dict[tuple[
         ax.grid(alpha=0.3)
     legend_w += 0.6
     fig.set_figwidth(fig.get_figwidth() + 0.6)
-    _legend_right(fig, legend_w)
+    fig.suptitle("Evaluation during training (mean over seeds; success: all stages, S. R.: mean stage success)", fontsize=10)
+    _legend_right(fig, legend_w, top=0.9)
     fig.savefig(path)
     return path
 

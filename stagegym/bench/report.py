@@ -10,6 +10,11 @@ Written to ``DIR`` (default: the results file's folder):
   95% bootstrap CIs across seeds, one panel per task; ``aggregate.png``: IQM of success and of S.R.
   per method with CIs; ``learning_curves.png``: evaluation success vs env steps for the runs that
   logged a ``curve``;
+* ``quality-<reward>-<Env>.png``: the learned rewards' held-out curves (reward and stage estimate vs true
+  stage, one episode per kind), shown under the reward-quality table the report opens with;
+* ``## Evaluation rollouts``: per method and task, the GIF of one evaluation episode with its reward and
+  stage curves (and a link to the MP4), from the videos the bench wrote (``videos/``, see
+  :mod:`stagegym.bench.rollout_video`);
 * ``summary.json``: the numbers behind the tables.
 
 Which records form a method is :mod:`stagegym.bench.methods`' job; the tables are built in
@@ -19,6 +24,8 @@ Which records form a method is :mod:`stagegym.bench.methods`' job; the tables ar
 from __future__ import annotations
 
 import json
+import os
+import shutil
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from stagegym.bench.learned import quality_rows, read_quality
-from stagegym.bench.methods import build_cells, grid_order, load_results, short_env, summarize_methods
+from stagegym.bench.methods import build_cells, grid_order, load_results, method_labels, short_env, summarize_methods
 from stagegym.bench.metrics import Interval
 from stagegym.bench.plots import plot_aggregate, plot_learning_curves, plot_stage_success, plot_table
 from stagegym.bench.store import check_results_path, jsonable
@@ -84,6 +91,7 @@ def write_report(results: str | Path, out_dir: str | Path | None = None, *, reps
     run_header, run_body = run_rows(sorted(ok, key=grid_order(ok)))
     prepared = read_quality(out / "reward_quality.json")
     q_header, q_rows = quality_rows(prepared) if prepared else (None, None)
+    q_figures = _quality_figures(prepared, out)
 
     images: list[Path] = []
     plots_note = ""
@@ -111,6 +119,7 @@ def write_report(results: str | Path, out_dir: str | Path | None = None, *, reps
         f"{'/'.join(map(str, episodes)) or '-'} evaluation episodes per run. Code: {', '.join(versions) or 'unknown'}.",
         "",
         *(["## Learned rewards on held-out seeds", "", markdown_table(q_header, q_rows), "", QUALITY_NOTE, ""] if q_rows else []),
+        *[line for p in q_figures for line in (f"![{p.stem}]({p.name})", "")],
         "## Performance and comparison (layout of BODA Table I)",
         "",
         table1,
@@ -133,6 +142,7 @@ def write_report(results: str | Path, out_dir: str | Path | None = None, *, reps
         md += ["## Plots", ""] + [f"![{p.stem}]({p.name})" for p in images] + [""]
     elif plots_note:
         md += [plots_note, ""]
+    md += _rollout_section(ok, out)
     md += ["## Runs", "", markdown_table(run_header, run_body), ""]
     if failed:
         md += ["## Failed runs (retried by `stagegym bench --resume`)", ""]
@@ -158,6 +168,48 @@ def write_report(results: str | Path, out_dir: str | Path | None = None, *, reps
     }
     summary_path.write_text(json.dumps(jsonable(summary), indent=1))
     return Report(md_path, images, summary_path, table1, header, rows, len(ok), len(failed), q_header, q_rows)
+
+
+def _quality_figures(prepared: dict, out: Path) -> list[Path]:
+    """Copy each learned reward's held-out curves figure into the report folder (so the report is
+    self-contained); the copies, in table order."""
+    figures = []
+    for (env, reward), p in prepared.items():
+        if p.figure is not None and Path(p.figure).is_file():
+            dest = out / f"quality-{reward}-{short_env(env)}.png"
+            if Path(p.figure).resolve() != dest.resolve():
+                shutil.copyfile(p.figure, dest)
+            figures.append(dest)
+    return figures
+
+
+def _rollout_section(records: list[dict], out: Path) -> list[str]:
+    """Markdown: one row per method and task with the GIF of its recorded evaluation episode and the MP4."""
+    labels = method_labels(records)
+    rows = []
+    for rec in sorted(records, key=grid_order(records)):
+        video = rec.get("rollout") or {}
+        gif, mp4 = video.get("gif"), video.get("mp4")
+        if not gif or not Path(gif).is_file():
+            continue
+        episode = next((e for e in rec.get("episodes", []) if e.get("seed") == video.get("episode_seed")), {})
+        result = "success" if episode.get("success") else f"{sum(episode.get('stages_done', []))}/{len(rec.get('stages') or [])} stages"
+        rel = lambda p: Path(os.path.relpath(p, out)).as_posix()  # noqa: E731
+        rows.append(f"| {labels[rec['key']]} | {short_env(rec['run']['env'])} | {result} | ![{Path(gif).stem}]({rel(gif)}) | [MP4]({rel(mp4)}) |")
+    if not rows:
+        return []
+    return [
+        "## Evaluation rollouts",
+        "",
+        "One evaluation episode per method and task (the lowest seed's first): the camera, and under it the reward the agent "
+        "trained on (blue), the reward's stage estimate (red, learned rewards only) and the true stage (green, dashed), with "
+        "a cursor at the current step. Where red leaves green, the reward misreads the task.",
+        "",
+        "| Method | Task | Episode | Rollout | Video |",
+        "|---|---|---|---|---|",
+        *rows,
+        "",
+    ]
 
 
 __all__ = ["NoRecordsError", "Report", "write_report"]

@@ -167,10 +167,29 @@ def run_bench(
     with ResultsLock(plan.config.out_path):
         moved = move_aside(plan.config.out_path) if plan.config.overwrite else None
         done = done_keys(_existing_records(plan.config, repair=True))
-        plan = dataclasses.replace(plan, todo=[s for s in plan.runs if s.key not in done])
+        plan = dataclasses.replace(plan, todo=with_videos([s for s in plan.runs if s.key not in done], plan.runs, plan.config))
         result = _run_locked(plan, console, show_progress)
     result.moved_to = moved
     return result
+
+
+def with_videos(todo: list[RunSpec], runs: list[RunSpec], cfg: BenchConfig) -> list[RunSpec]:
+    """``todo`` with a video folder set on the run of each method and task whose seed is the lowest of the
+    grid's (one rollout video per method and task, :mod:`stagegym.bench.rollout_video`); unchanged with
+    ``videos`` off. The folder is ``videos/`` beside the results file."""
+    if not cfg.videos:
+        return todo
+
+    def group(spec: RunSpec) -> str:
+        key = spec.key_dict()
+        del key["seed"]
+        return json.dumps(key, sort_keys=True, default=str)
+
+    lowest: dict[str, int] = {}
+    for spec in runs:
+        lowest[group(spec)] = min(lowest.get(group(spec), spec.seed), spec.seed)
+    folder = str(cfg.out_path.parent / "videos")
+    return [dataclasses.replace(s, video_dir=folder) if s.seed == lowest[group(s)] else s for s in todo]
 
 
 def _run_locked(plan: Plan, console: Any, show_progress: bool) -> BenchResult:
@@ -297,4 +316,4 @@ def _run_ray(
             ray.shutdown()
 
 
-__all__ = ["CRASH_ENV_VAR", "BenchResult", "Plan", "plan_bench", "run_bench"]
+__all__ = ["CRASH_ENV_VAR", "BenchResult", "Plan", "plan_bench", "run_bench", "with_videos"]

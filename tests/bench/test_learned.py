@@ -63,6 +63,17 @@ def test_grid_runs_on_the_fitted_model_and_the_report_shows_quality_first(tmp_pa
     rep = write_report(result.out, reps=100)
     md = rep.markdown.read_text()
     assert md.index("## Learned rewards on held-out seeds") < md.index("## Performance and comparison")
+    # the table's figure right under it, copied beside the report: reward and stage estimate per held-out kind
+    figure = cfg.report_path / "quality-stage-terminal-PushBall.png"
+    assert figure.is_file() and md.index("(quality-stage-terminal-PushBall.png)") < md.index("## Performance and comparison")
+    assert prepared[("stagegym/PushBall-v0", "stage-terminal")].figure.suffix == ".png"
+    # the rollout video of the learned-reward run carries the reward's stage estimate; the sparse one has none
+    rollouts = {r["run"]["reward"]: r["rollout"] for r in result.new_records}
+    learned_video, sparse_video = rollouts["stage-terminal"], rollouts["sparse"]
+    assert len(learned_video["predicted_stage"]) == len(learned_video["true_stage"]) == learned_video["frames"]
+    assert sparse_video["predicted_stage"] is None and sparse_video["true_stage"][-1] == 3  # the expert finishes
+    assert sum(sparse_video["reward"]) == 3.0  # sparse: +1 per stage
+    assert "(videos/PushBall-stage-terminal-expert.gif)" in md and "## Evaluation rollouts" in md
     header, rows = quality_rows(prepared)
     assert rep.quality_rows == rows and rows[0][:2] == ["PushBall", "stage-terminal"]
     assert json.loads((cfg.report_path / "reward_quality.json").read_text())[0]["reward"] == "stage-terminal"
