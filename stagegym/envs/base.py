@@ -30,6 +30,7 @@ RewardType = Literal["sparse", "dense"]
 _DIVERGENCE_WARNINGS = np.array(
     [int(mujoco.mjtWarning.mjWARN_BADQPOS), int(mujoco.mjtWarning.mjWARN_BADQVEL), int(mujoco.mjtWarning.mjWARN_BADQACC)]
 )
+_DIVERGENCE_INDICES: tuple[int, ...] = tuple(int(i) for i in _DIVERGENCE_WARNINGS)
 OBS_MODES: tuple[str, ...] = ("state", "pixels", "pixels+state")
 REWARD_TYPES: tuple[str, ...] = ("sparse", "dense")
 
@@ -523,14 +524,27 @@ class StageEnv(gym.Env, EzPickle, ABC):
         mujoco.mj_step1(m, d)
 
     def _divergence_count(self) -> int:
-        return int(self.data.warning.number[_DIVERGENCE_WARNINGS].sum())
+        views = self._data_views()
+        w = views[0]
+        return sum(int(w[i]) for i in _DIVERGENCE_INDICES)
+
+    def _data_views(self) -> tuple[np.ndarray, ...]:
+        """Views of ``self.data`` read every step (warning counters, qpos, qvel, mocap_pos), made once:
+        an MjData never moves its arrays, and building a view costs as much as the check itself."""
+        views = self.__dict__.get("_views_of_data")
+        if views is None or views[-1] is not self.data:
+            d = self.data
+            views = (d.warning.number, d.qpos, d.qvel, d.mocap_pos, d)
+            self._views_of_data = views
+        return views
 
     def _physics_diverged(self) -> bool:
         count = self._divergence_count()
         diverged = count > self._divergence_seen
         self._divergence_seen = count
-        d = self.data
-        return diverged or not math.isfinite(float(d.qpos.sum()) + float(d.qvel.sum()) + float(d.mocap_pos.sum()))
+        _, qpos, qvel, mocap, _ = self._data_views()
+        # dot products: NaN/inf propagate, as with sums, in one cheap call per array
+        return diverged or not math.isfinite(float(np.dot(qpos, qpos)) + float(np.dot(qvel, qvel)) + float(mocap.sum()))
 
     @staticmethod
     def _obs_finite(obs: Any) -> bool:

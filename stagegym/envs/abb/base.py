@@ -95,6 +95,7 @@ class AbbDeskEnv(StageEnv):
         self._pad_ids = np.array([self.model.geom(n).id for n in FINGER_PADS])
         self._desk_id = self.model.geom("desk_top").id
         self._masks: dict[bytes, np.ndarray] = {}
+        self._pad_mask_left, self._pad_mask_right = self._mask(self._pad_ids[:1]), self._mask(self._pad_ids[1:])
         self._obs_buf = np.zeros(self._state_dim())
         self._grasp_memo: dict[tuple[int, bytes], bool] = {}
         self._bind_task()
@@ -151,14 +152,16 @@ class AbbDeskEnv(StageEnv):
         buf = self._obs_buf  # filled in place: this runs every step
         buf[0:7] = d.qpos[h.qpos]
         buf[7:14] = d.qvel[h.dof]
-        buf[14] = d.qpos[h.finger_qpos].sum()
-        tcp = d.site_xpos[h.tcp]
-        buf[15:18] = tcp
-        yaw = arm.tcp_yaw()
-        buf[18], buf[19] = math.sin(yaw), math.cos(yaw)
+        fingers = d.qpos[h.finger_qpos].tolist()
+        buf[14] = fingers[0] + fingers[1]
+        tx, ty, tz = d.site_xpos[h.tcp].tolist()
+        m = d.site_xmat[h.tcp]
+        yaw = math.atan2(m[3], m[0])  # ArmController.tcp_yaw, inlined
         if self.control == "ee":
-            buf[20:23] = arm.target_pos - tcp
-            buf[23] = wrap_angle(arm.target_yaw - yaw)
+            gx, gy, gz = arm.target_pos.tolist()
+            buf[15:24] = (tx, ty, tz, math.sin(yaw), math.cos(yaw), gx - tx, gy - ty, gz - tz, wrap_angle(arm.target_yaw - yaw))
+        else:
+            buf[15:20] = (tx, ty, tz, math.sin(yaw), math.cos(yaw))
         buf[24:] = self._task_obs()
         return buf.astype(np.float32)
 
@@ -191,8 +194,8 @@ class AbbDeskEnv(StageEnv):
         n = self.data.ncon
         if n == 0:
             return False
-        g1 = self.data.contact.geom1[:n]
-        g2 = self.data.contact.geom2[:n]
+        g = self.data.contact.geom[:n]
+        g1, g2 = g[:, 0], g[:, 1]
         a, b = self._mask(geoms_a), self._mask(geoms_b)
         return bool(np.any((a[g1] & b[g2]) | (a[g2] & b[g1])))
 
@@ -215,16 +218,17 @@ class AbbDeskEnv(StageEnv):
         n = self.data.ncon
         if n == 0:
             return False
-        g1 = self.data.contact.geom1[:n]
-        g2 = self.data.contact.geom2[:n]
+        contact = self.data.contact
+        g = contact.geom[:n]
+        g1, g2 = g[:, 0], g[:, 1]
         obj = self._mask(geoms)
         with_obj = obj[g1] | obj[g2]
         if not with_obj.any():
             return False
         axis = self.data.site_xmat[self.arm.h.tcp].reshape(3, 3)[:, 0]
-        side = with_obj & (np.abs(self.data.contact.frame[:n, :3] @ axis) > 0.7)
-        left, right = self._pad_ids
-        return bool(np.any(side & ((g1 == left) | (g2 == left)))) and bool(np.any(side & ((g1 == right) | (g2 == right))))
+        side = with_obj & (np.abs(contact.frame[:n, :3] @ axis) > 0.7)
+        pads = self._pad_mask_left, self._pad_mask_right
+        return bool(np.any(side & (pads[0][g1] | pads[0][g2]))) and bool(np.any(side & (pads[1][g1] | pads[1][g2])))
 
     def _set_down_latch(self, latched: bool, geoms: np.ndarray, support: np.ndarray, height: float) -> bool:
         """Track whether an object was *set down*: it rested on ``support`` while both jaws held it.

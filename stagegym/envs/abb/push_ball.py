@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import mujoco
 import numpy as np
 
@@ -128,41 +130,64 @@ class PushBallEnv(AbbDeskEnv):
         self._start = np.array(extra[:3], dtype=np.float64)
 
     # ---------------------------------------------------------------- stages
+    # These run every step (predicate and shaping): plain float math on Python floats, no small arrays.
     def _ball_err(self) -> float:
-        return float(np.linalg.norm(self.data.xpos[self._ball][:2] - self.target_pos()[:2]))
+        bx, by, _ = self.data.xpos[self._ball].tolist()
+        tx, ty, _ = self.data.mocap_pos[self._target_mocap].tolist()
+        return math.hypot(bx - tx, by - ty)
 
     def _ball_on_target(self) -> bool:
-        return self._ball_err() <= TARGET_TOL and float(np.linalg.norm(self.ball_vel())) < 0.02
+        d = self._ball_dadr
+        return self._ball_err() <= TARGET_TOL and math.hypot(*self.data.qvel[d : d + 3].tolist()) < 0.02
+
+    def _push_frame(self) -> tuple[float, float, float, float]:
+        """The push line's unit vector (ux, uy) and the start pose's x, y (floats; see push_dir, start_pose)."""
+        tx, ty, _ = self.data.mocap_pos[self._target_mocap].tolist()
+        sx, sy, _ = self._start.tolist()
+        vx, vy = tx - sx, ty - sy
+        norm = max(math.hypot(vx, vy), 1e-9)
+        ux, uy = vx / norm, vy / norm
+        return ux, uy, sx - BACKOFF * ux, sy - BACKOFF * uy
 
     def _tool_behind_ball(self) -> bool:
-        tcp = self.data.site_xpos[self.arm.h.tcp]
-        rel = self.data.xpos[self._ball][:2] - tcp[:2]
-        u = self.push_dir()
-        along = float(rel @ u)
-        across = abs(float(rel[0] * u[1] - rel[1] * u[0]))
-        return 0.0 <= along <= 0.09 and across <= 0.03 and tcp[2] <= 0.05
+        tx, ty, tz = self.data.site_xpos[self.arm.h.tcp].tolist()
+        bx, by, _ = self.data.xpos[self._ball].tolist()
+        rx, ry = bx - tx, by - ty
+        ux, uy, _, _ = self._push_frame()
+        along = rx * ux + ry * uy
+        across = abs(rx * uy - ry * ux)
+        return 0.0 <= along <= 0.09 and across <= 0.03 and tz <= 0.05
+
+    def _moved(self) -> float:
+        bx, by, _ = self.data.xpos[self._ball].tolist()
+        sx, sy, _ = self._start.tolist()
+        return math.hypot(bx - sx, by - sy)
+
+    def _to_start_pose(self) -> float:
+        tx, ty, tz = self.data.site_xpos[self.arm.h.tcp].tolist()
+        _, _, px, py = self._push_frame()
+        return math.sqrt((tx - px) ** 2 + (ty - py) ** 2 + (tz - PUSH_Z) ** 2)
 
     def _stage_predicate(self, stage: int) -> bool:
-        tcp = self.data.site_xpos[self.arm.h.tcp]
         if stage == 0:
-            unmoved = float(np.linalg.norm(self.data.xpos[self._ball][:2] - self._start[:2])) < 0.01
-            return unmoved and self.arm.opening() < 0.01 and float(np.linalg.norm(tcp - self.start_pose())) <= START_TOL
+            return self._moved() < 0.01 and self.arm.opening() < 0.01 and self._to_start_pose() <= START_TOL
         if stage == 1:
             return self._ball_on_target() and self._tool_behind_ball()
-        return self._ball_on_target() and tcp[2] >= RETRACT_Z
+        return self._ball_on_target() and float(self.data.site_xpos[self.arm.h.tcp][2]) >= RETRACT_Z
 
     def _stage_progress(self, stage: int) -> float:
-        tcp = self.arm.tcp_pos()
         if stage == 0:
             # reaching the start pose counts only while the ball is still where it was
-            moved = float(np.linalg.norm(self.data.xpos[self._ball][:2] - self._start[:2]))
-            return (1.0 - np.tanh(8.0 * np.linalg.norm(tcp - self.start_pose()))) * max(0.0, 1.0 - moved / 0.01)
+            return (1.0 - math.tanh(8.0 * self._to_start_pose())) * max(0.0, 1.0 - self._moved() / 0.01)
         if stage == 1:
-            total = float(np.linalg.norm(self.target_pos()[:2] - self._start[:2]))
+            tx, ty, _ = self.data.mocap_pos[self._target_mocap].tolist()
+            sx, sy, _ = self._start.tolist()
+            total = math.hypot(tx - sx, ty - sy)
             return max(0.0, 1.0 - self._ball_err() / max(total, 1e-9)) * 0.99
         # raising the arm counts only with the ball left on the target
         on_target = float(self._ball_err() <= TARGET_TOL)
-        return on_target * min(max(tcp[2] - PUSH_Z, 0.0) / (RETRACT_Z - PUSH_Z), 1.0)
+        tz = float(self.data.site_xpos[self.arm.h.tcp][2])
+        return on_target * min(max(tz - PUSH_Z, 0.0) / (RETRACT_Z - PUSH_Z), 1.0)
 
     class Expert(ScriptedExpert):
         """Scripted Push a Ball expert: go behind the ball, push it along the line, lift away.

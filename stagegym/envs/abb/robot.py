@@ -38,6 +38,14 @@ def attach_arm(scene: mujoco.MjSpec, pos: tuple[float, float, float] = (0.0, 0.0
     scene.attach(arm, prefix=PREFIX, frame=frame)
 
 
+def _index(ids: np.ndarray) -> slice | np.ndarray:
+    """A slice for consecutive ids (a view, no copy on read or write), else the ids themselves."""
+    ids = np.asarray(ids)
+    if len(ids) and np.array_equal(ids, np.arange(ids[0], ids[0] + len(ids))):
+        return slice(int(ids[0]), int(ids[0]) + len(ids))
+    return ids
+
+
 def yaw_rotation(yaw: float) -> np.ndarray:
     c, s = math.cos(yaw), math.sin(yaw)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
@@ -107,6 +115,8 @@ class ArmController:
         self._goal = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])
         self._task_damping = np.eye(6) * self.damping**2
         self._proj_damping = np.eye(6) * 1e-8
+        self._null = np.zeros(7)
+        self._views: bool | None = None
         self.target_pos = np.zeros(3)
         self.target_yaw = 0.0
 
@@ -141,41 +151,68 @@ class ArmController:
         self.data.ctrl[self.h.gripper_ctrl] = self.data.qpos[self.h.finger_qpos[0]]
 
     def apply(self, action: np.ndarray) -> None:
-        # Runs every env step: kept to a few vectorised operations.
-        d, h = self.data, self.h
-        q = d.qpos[h.qpos]
+        # Runs every env step (~0.3 ms of physics follow it): scalar math on Python floats where the
+        # vectors have 3 or 4 entries, one numpy call per 7-vector, views bound once in _bind_views.
+        if self._views is None:
+            self._bind_views()
+        d = self.data
+        q = d.qpos[self._qs]
         if self.control == "ee":
-            tcp = d.site_xpos[h.tcp]
-            lead = np.minimum(np.maximum(self.target_pos + action[:3] * self.pos_step - tcp, -self.max_lead), self.max_lead)
-            self.target_pos = np.minimum(np.maximum(tcp + lead, self.workspace_low), self.workspace_high)
-            self.target_yaw = min(max(self.target_yaw + float(action[3]) * self.yaw_step, -math.pi), math.pi)
+            ax, ay, az, ayaw = action[:4].tolist()
+            tx, ty, tz = self._tcp.tolist()
+            px, py, pz = self.target_pos.tolist()
+            step, lead = self.pos_step, self.max_lead
+            (lx, ly, lz), (hx, hy, hz) = self._ws_low, self._ws_high
+            self.target_pos = np.array(
+                [
+                    min(max(tx + min(max(px + ax * step - tx, -lead), lead), lx), hx),
+                    min(max(ty + min(max(py + ay * step - ty, -lead), lead), ly), hy),
+                    min(max(tz + min(max(pz + az * step - tz, -lead), lead), lz), hz),
+                ]
+            )
+            self.target_yaw = min(max(self.target_yaw + ayaw * self.yaw_step, -math.pi), math.pi)
             dq = self._ik_step(q)
         else:
             dq = action[:7] * self.joint_step
-        dq = np.minimum(np.maximum(dq, -self.max_dq), self.max_dq)
-        d.ctrl[h.ctrl] = np.minimum(np.maximum(q + dq, h.low), h.high)
+        np.minimum(np.maximum(dq, self._neg_max_dq), self.max_dq, out=dq)
+        dq += q
+        d.ctrl[self._cs] = np.minimum(np.maximum(dq, self.h.low), self.h.high, out=dq)
         # The servo gripper moves its jaws at a bounded speed; snapping them open would fling a
         # squeezed object.
         jaw = FINGER_TRAVEL * 0.5 * (1.0 - float(action[-1]))
-        prev = float(d.ctrl[h.gripper_ctrl])
-        d.ctrl[h.gripper_ctrl] = min(max(jaw, prev - self.jaw_step), prev + self.jaw_step)
+        g = self.h.gripper_ctrl
+        prev = float(d.ctrl[g])
+        d.ctrl[g] = min(max(jaw, prev - self.jaw_step), prev + self.jaw_step)
+
+    def _bind_views(self) -> None:
+        """Views into the data this controller drives (they stay valid: MjData never moves its arrays)."""
+        d, h = self.data, self.h
+        self._qs, self._cs = _index(h.qpos), _index(h.ctrl)
+        self._tcp = d.site_xpos[h.tcp]
+        self._tcp_mat = d.site_xmat[h.tcp]
+        self._dof = _index(h.dof)
+        self._neg_max_dq = -self.max_dq
+        self._ws_low, self._ws_high = self.workspace_low.tolist(), self.workspace_high.tolist()
+        self._views = True
 
     def _ik_step(self, q: np.ndarray) -> np.ndarray:
         d, h = self.data, self.h
         mujoco.mj_jacSite(self.model, d, self._jacp, self._jacr, h.tcp)
         jac = self._jac
-        jac[:3] = self._jacp[:, h.dof]
-        jac[3:] = self._jacr[:, h.dof]
-        err = self._err
-        err[:3] = self.target_pos - d.site_xpos[h.tcp]
-        # Rotation error: the axis-angle w with goal = exp([w]x) rot, read off the skew part of
-        # goal @ rot.T; the goal is the tool pointing down, turned by target_yaw (Rz(yaw) @ R_DOWN).
+        jac[:3] = self._jacp[:, self._dof]
+        jac[3:] = self._jacr[:, self._dof]
+        # Position error, then the rotation error: the axis-angle w with goal = exp([w]x) rot, read off
+        # the skew part of goal @ rot.T, where the goal is the tool pointing down turned by target_yaw
+        # (Rz(yaw) @ R_DOWN = [[c, s, 0], [s, -c, 0], [0, 0, -1]]); only the needed entries are formed.
+        tx, ty, tz = self._tcp.tolist()
+        gx, gy, gz = self.target_pos.tolist()
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = self._tcp_mat.tolist()
         c, s = math.cos(self.target_yaw), math.sin(self.target_yaw)
-        self._goal[0, 0], self._goal[0, 1], self._goal[1, 0], self._goal[1, 1] = c, s, s, -c
-        m = self._goal @ d.site_xmat[h.tcp].reshape(3, 3).T
-        err[3] = 0.5 * (m[2, 1] - m[1, 2])
-        err[4] = 0.5 * (m[0, 2] - m[2, 0])
-        err[5] = 0.5 * (m[1, 0] - m[0, 1])
+        m21, m12 = -r12, s * r20 - c * r21
+        m02, m20 = c * r20 + s * r21, -r02
+        m10, m01 = s * r00 - c * r01, c * r10 + s * r11
+        err = self._err
+        err[:] = (gx - tx, gy - ty, gz - tz, 0.5 * (m21 - m12), 0.5 * (m02 - m20), 0.5 * (m10 - m01))
         # Damped least squares for the tool; a null-space pull towards home projected with the
         # (almost) exact pseudo-inverse, so that it never disturbs the tool (a damped projector
         # leaks and leaves a steady tool error of millimetres). MuJoCo's Cholesky on preallocated
@@ -185,12 +222,18 @@ class ArmController:
         np.add(jjt, self._task_damping, out=chol)
         mujoco.mju_cholFactor(chol, 0.0)
         mujoco.mju_cholSolve(self._x, chol, err)
-        null = self.null_gain * (HOME_QPOS - q)
+        null = self._null
+        np.subtract(HOME_QPOS, q, out=null)
+        null *= self.null_gain
         np.matmul(jac, null, out=self._jnull)
         np.add(jjt, self._proj_damping, out=chol)
         mujoco.mju_cholFactor(chol, 0.0)
         mujoco.mju_cholSolve(self._x0, chol, self._jnull)
-        return jac.T @ (self._x - self._x0) + null
+        x = self._x
+        x -= self._x0
+        out = jac.T @ x
+        out += null
+        return out
 
     # ---------------------------------------------------------------- state
     def extra_state(self) -> np.ndarray:
