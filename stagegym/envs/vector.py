@@ -31,16 +31,32 @@ from stagegym.envs.base import StageEnv, env_reward
 from stagegym.sim.batched import PhysicsShard, ShardPool
 
 
+#: the info keys every StageEnv reports (kept as arrays; a task's further keys go through ``_add_info``)
+_GROUND_TRUTH = frozenset({"stage", "stages_done", "stage_completed", "is_success", "potential", "sim_unstable"})
+
+
 class BatchedHooks:
     """A family's per-shard hooks over several envs at once; this base runs each env's own hooks.
 
     A subclass overrides :meth:`apply_actions` and :meth:`state_obs` with array operations over the
-    shard's envs and must reproduce the per-env hooks bit for bit. ``envs`` are the shard's envs, whose
-    ``data`` holds the current physics of each (fetched after every step).
+    shard's envs (and :meth:`push` if it writes the controls into the shard's rows itself) and must
+    reproduce the per-env hooks bit for bit. ``envs`` are the shard's envs, whose ``data`` holds the
+    current physics of each (fetched after every step); ``shard.batch`` binds the rows as arrays.
     """
 
     def __init__(self, envs: Sequence[StageEnv]) -> None:
         self.envs = list(envs)
+        self.shard: PhysicsShard | None = None
+
+    def bind(self, shard: PhysicsShard) -> None:
+        """The shard whose physics rows these envs are (called once, before the first reset)."""
+        self.shard = shard
+
+    def push(self, ids: np.ndarray) -> None:
+        """Copy what :meth:`apply_actions` wrote into each env's ``data`` into the shard's rows."""
+        shard, envs = self.shard, self.envs
+        for j in ids.tolist():
+            shard.push(j, envs[j].data)
 
     def apply_actions(self, ids: np.ndarray, actions: np.ndarray) -> None:
         """Turn validated, clipped float64 actions (one row per env of ``ids``) into controls."""
@@ -116,6 +132,8 @@ class StageVectorEnv(VectorEnv):
         self._shards = [PhysicsShard([e.model for e in self.envs[s]]) for s in self._slices]
         hooks_cls = env_class._batched_hooks() or BatchedHooks
         self._hooks = [hooks_cls(self.envs[s]) for s in self._slices]
+        for hooks, shard in zip(self._hooks, self._shards):
+            hooks.bind(shard)
         self._pool = ShardPool(n_shards)
         self.num_threads = n_shards
 
@@ -131,6 +149,7 @@ class StageVectorEnv(VectorEnv):
         self._potential = np.zeros(n, dtype=np.float64)
         self._unstable = np.zeros(n, dtype=np.bool_)
         self._autoreset = np.zeros(n, dtype=np.bool_)
+        self._extra_info: dict[int, dict[str, Any]] = {}
         self._started = False
         self._final: dict[int, tuple[Any, dict[str, Any]]] = {}
         low, high = self.single_action_space.low, self.single_action_space.high
@@ -177,15 +196,9 @@ class StageVectorEnv(VectorEnv):
         self._pool.run(lambda k: self._step_shard(k, act, resets))
         infos = self._infos(np.ones(self.num_envs, dtype=np.bool_))
         if self.autoreset_mode == AutoresetMode.SAME_STEP and self._final:
-            final_obs = np.full(self.num_envs, None, dtype=object)
-            final_info: dict[str, Any] = {}
-            for i in sorted(self._final):
-                final_obs[i], info = self._final[i]
-                final_info = self._add_info(final_info, info, i)
-            infos["final_obs"] = final_obs
-            infos["_final_obs"] = final_obs != None  # noqa: E711 - elementwise
-            infos["final_info"] = final_info
-            infos["_final_info"] = infos["_final_obs"].copy()
+            for i in sorted(self._final):  # as SyncVectorEnv does: an object array and a dict of masked arrays
+                final_obs, info = self._final[i]
+                infos = self._add_info(infos, {"final_obs": final_obs, "final_info": info}, i)
         self._autoreset = self._terminated | self._truncated
         return self._obs_copy(), self._rewards.copy(), self._terminated.copy(), self._truncated.copy(), infos
 
@@ -268,8 +281,7 @@ class StageVectorEnv(VectorEnv):
         if len(ids):
             previous = [envs[j]._potential for j in ids.tolist()]
             hooks.apply_actions(ids, act[s][ids])
-            for j in ids.tolist():
-                shard.push(j, envs[j].data)
+            hooks.push(ids)
             shard.step(None if len(ids) == len(envs) else ids, self.frame_skip)
             state_rows = None
             if self._state_in_obs:
@@ -370,6 +382,8 @@ class StageVectorEnv(VectorEnv):
         self._success[i] = info["is_success"]
         self._potential[i] = info["potential"]
         self._unstable[i] = info["sim_unstable"]
+        if len(info) > len(_GROUND_TRUTH):  # a task's own terms (e.g. a loader's bucket fill)
+            self._extra_info[i] = {k: v for k, v in info.items() if k not in _GROUND_TRUTH}
 
     def _infos(self, mask: np.ndarray) -> dict[str, Any]:
         """The ground truth as Gymnasium's vector envs batch it: an array per key, a ``_key`` mask beside it."""
@@ -387,6 +401,10 @@ class StageVectorEnv(VectorEnv):
                 arr[~mask] = 0
             out[key] = arr
             out[f"_{key}"] = mask.copy()
+        for i in np.flatnonzero(mask).tolist():
+            extra = self._extra_info.get(i)
+            if extra:
+                out = self._add_info(out, extra, i)
         return out
 
     def _obs_copy(self) -> Any:
@@ -399,6 +417,9 @@ class StageVectorEnv(VectorEnv):
 
 
 def _class_of(env_id: str) -> type[StageEnv]:
+    """The env class of a registered id, or of a ``"module:Class"`` entry point."""
+    if ":" in env_id and "/" not in env_id:
+        return gym.envs.registration.load_env_creator(env_id)
     spec = gym.spec(env_id)
     entry = spec.entry_point
     return gym.envs.registration.load_env_creator(entry) if isinstance(entry, str) else entry

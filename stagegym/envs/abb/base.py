@@ -119,6 +119,12 @@ class AbbDeskEnv(StageEnv):
     task_obs_dim: int = 0
 
     # ---------------------------------------------------------------- StageEnv hooks
+    @classmethod
+    def _batched_hooks(cls) -> type:
+        from stagegym.envs.abb.batched import AbbBatchedHooks  # imports the vector env: only when batched
+
+        return AbbBatchedHooks
+
     def _family_kwargs(self) -> dict[str, Any]:
         return {"control": self.control}
 

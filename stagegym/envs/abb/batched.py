@@ -1,0 +1,109 @@
+"""The ABB family's hooks for the batched vector env: controller and arm observation over a shard's envs.
+
+What runs as array operations over the shard's n envs: the tool-target update and its workspace clip,
+the joint-speed and joint-range clips, the jaw's rate limit, writing the controls straight into the
+shard's physics rows (no per-env state copy), and the 24 arm terms of the state observation (read from
+the batch's bound fields). What stays per env: the Jacobian, the two 6x6 Cholesky solves of the IK
+(MuJoCo C calls on the env's own data), the yaw trigonometry and the task's own observation terms.
+
+Exactness: every array operation here is the elementwise IEEE twin of the per-env float code in
+``robot.py`` / ``base.py`` (same operations in the same order; transcendental functions stay on
+``math`` per env, since numpy's vector kernels may round differently), so a batched env's step equals a
+single env's bit for bit; ``tests/envs/test_vector.py`` checks it over episodes and resets.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from stagegym.envs.abb.robot import FINGER_TRAVEL, _index
+from stagegym.envs.vector import BatchedHooks
+
+if TYPE_CHECKING:
+    from stagegym.envs.abb.base import AbbDeskEnv
+    from stagegym.sim.batched import PhysicsShard
+
+
+class AbbBatchedHooks(BatchedHooks):
+    """Vectorised controller and arm observation of :class:`~stagegym.envs.abb.base.AbbDeskEnv` envs."""
+
+    def __init__(self, envs: list[AbbDeskEnv]) -> None:
+        super().__init__(envs)
+        arm = envs[0].arm
+        h = arm.h
+        self.control = envs[0].control
+        self._qs, self._cs, self._ds = _index(h.qpos), _index(h.ctrl), _index(h.dof)
+        self._fingers = h.finger_qpos
+        self._tcp = h.tcp
+        self._grip = h.gripper_ctrl
+        self._low, self._high = h.low, h.high
+        self._max_dq, self._neg_max_dq = arm.max_dq, -arm.max_dq
+        self._step, self._lead, self._yaw_step = arm.pos_step, arm.max_lead, arm.yaw_step
+        self._joint_step, self._jaw_step = arm.joint_step, arm.jaw_step
+        self._ws_low, self._ws_high = arm.workspace_low, arm.workspace_high
+
+    def bind(self, shard: PhysicsShard) -> None:
+        super().bind(shard)
+        b = shard.batch
+        self._qpos, self._qvel, self._ctrl = b.bind("qpos"), b.bind("qvel"), b.bind("ctrl")
+        self._site_xpos, self._site_xmat = b.bind("site_xpos"), b.bind("site_xmat")
+
+    def apply_actions(self, ids: np.ndarray, actions: np.ndarray) -> None:
+        envs = self.envs
+        q = self._qpos[ids, self._qs]
+        if self.control == "ee":
+            tcp = self._site_xpos[ids, self._tcp]
+            target = np.array([envs[j].arm.target_pos for j in ids.tolist()])
+            lead = np.minimum(np.maximum(target + actions[:, :3] * self._step - tcp, -self._lead), self._lead)
+            target = np.minimum(np.maximum(tcp + lead, self._ws_low), self._ws_high)
+            yaw = np.array([envs[j].arm.target_yaw for j in ids.tolist()])
+            yaw = np.minimum(np.maximum(yaw + actions[:, 3] * self._yaw_step, -math.pi), math.pi).tolist()
+            dq = np.empty_like(q)
+            for row, j in enumerate(ids.tolist()):
+                arm = envs[j].arm
+                if arm._views is None:
+                    arm._bind_views()
+                arm.target_pos = target[row].copy()
+                arm.target_yaw = yaw[row]
+                dq[row] = arm._ik_step(envs[j].data.qpos[self._qs])
+        else:
+            dq = actions[:, :7] * self._joint_step
+        np.minimum(np.maximum(dq, self._neg_max_dq), self._max_dq, out=dq)
+        dq += q
+        ctrl = self._ctrl
+        ctrl[ids, self._cs] = np.minimum(np.maximum(dq, self._low), self._high, out=dq)
+        jaw = FINGER_TRAVEL * 0.5 * (1.0 - actions[:, -1])
+        prev = ctrl[ids, self._grip]
+        ctrl[ids, self._grip] = np.minimum(np.maximum(jaw, prev - self._jaw_step), prev + self._jaw_step)
+
+    def push(self, ids: np.ndarray) -> None:
+        """Nothing to copy: :meth:`apply_actions` wrote the controls into the shard's rows."""
+
+    def state_obs(self, ids: np.ndarray, out: np.ndarray) -> None:
+        envs = self.envs
+        n = len(ids)
+        buf = np.empty((n, out.shape[1]), dtype=np.float64)
+        buf[:, 0:7] = self._qpos[ids, self._qs]
+        buf[:, 7:14] = self._qvel[ids, self._ds]
+        fingers = self._qpos[ids][:, self._fingers]
+        buf[:, 14] = fingers[:, 0] + fingers[:, 1]
+        tcp = self._site_xpos[ids, self._tcp]
+        buf[:, 15:18] = tcp
+        mats = self._site_xmat[ids, self._tcp].tolist()
+        yaws = [math.atan2(m[3], m[0]) for m in mats]
+        buf[:, 18] = [math.sin(y) for y in yaws]
+        buf[:, 19] = [math.cos(y) for y in yaws]
+        if self.control == "ee":
+            from stagegym.envs.abb.base import wrap_angle
+
+            arms = [envs[j].arm for j in ids.tolist()]
+            buf[:, 20:23] = np.array([a.target_pos for a in arms]) - tcp
+            buf[:, 23] = [wrap_angle(a.target_yaw - y) for a, y in zip(arms, yaws)]
+        else:
+            buf[:, 20:24] = 0.0
+        for row, j in enumerate(ids.tolist()):
+            buf[row, 24:] = envs[j]._task_obs()
+        out[:] = buf.astype(np.float32)
