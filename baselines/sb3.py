@@ -23,6 +23,9 @@ from gymnasium import spaces
 from stagegym.contracts import Agent, Budget, CurvePoint, EnvFactory, Obs, Policy, as_policy
 
 ALGORITHMS = ("ppo", "sac", "td3", "a2c", "ddpg")
+#: how the ``n_envs`` training envs run: one after the other, in subprocesses, or as one batched vector env
+#: (``stagegym.envs.vector``: one process, physics on MuJoCo's threads; the env's own sparse/dense reward)
+VEC_ENVS = ("dummy", "subproc", "batched")
 
 
 def policy_for(space: spaces.Space) -> str:
@@ -89,6 +92,30 @@ def _callbacks(agent: SB3Agent, make_env: EnvFactory, budget: Budget, seed: int)
     return StageEval()
 
 
+def batched_vec_env(make_env: EnvFactory, n_envs: int) -> Any:
+    """SB3's ``VecEnv`` over one batched vector env of the run's task (``vec_env="batched"``), monitored.
+
+    The batched env computes the env's own reward, so it stands in for the ``sparse`` and ``dense`` rewards
+    only; a learned reward wraps and scores single envs, and needs ``vec_env="dummy"`` or ``"subproc"``."""
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    from stagegym.baselines.vec import BatchedVecEnv
+
+    env_id, reward = getattr(make_env, "env_id", None), getattr(make_env, "reward", None)
+    if env_id is None or reward is None:
+        raise ValueError(
+            "vec_env='batched' needs the bench's env factory (with env_id, reward, env_kwargs); "
+            f"got {make_env!r}. Use vec_env='dummy' or 'subproc' with a plain factory."
+        )
+    if reward not in ("sparse", "dense"):
+        raise ValueError(
+            f"vec_env='batched' runs the env's own reward (sparse or dense), not the learned reward {reward!r}, "
+            "which wraps single envs: use vec_env='dummy' or 'subproc' for it."
+        )
+    env_kwargs = {**dict(getattr(make_env, "env_kwargs", {}) or {}), "reward_type": reward}
+    return VecMonitor(BatchedVecEnv(env_id, n_envs, env_kwargs=env_kwargs))
+
+
 class SB3Policy:
     """The deterministic action of a trained SB3 model (its policies keep no episodic memory, so
     :meth:`reset` has nothing to clear)."""
@@ -111,7 +138,8 @@ class SB3Agent(Agent):
     env run in a Dummy or Subproc vector env; ``log_dir`` receives TensorBoard logs when tensorboard
     is installed (CSV otherwise). ``eval_freq`` > 0 evaluates per-stage success during training and
     keeps it in ``curve`` (points with ``env_steps``, ``success``, ``return`` and ``stage_<k>_success``,
-    the learning curve of the report). The registered agents are the subclasses below, one per algorithm.
+    the learning curve of the report). ``vec_env``: ``"dummy"``, ``"subproc"`` or ``"batched"`` (one
+    :class:`~stagegym.envs.vector.StageVectorEnv`; sparse/dense rewards only, see :func:`batched_vec_env`). The registered agents are the subclasses below, one per algorithm.
     """
 
     cost: ClassVar[int] = 2
@@ -130,8 +158,8 @@ class SB3Agent(Agent):
         algo = algo.lower()
         if algo not in ALGORITHMS:
             raise ValueError(f"unknown SB3 algorithm {algo!r}; choose from {ALGORITHMS}.")
-        if vec_env not in ("dummy", "subproc"):
-            raise ValueError(f"vec_env must be 'dummy' or 'subproc', got {vec_env!r}.")
+        if vec_env not in VEC_ENVS:
+            raise ValueError(f"vec_env must be one of {VEC_ENVS}, got {vec_env!r}.")
         self.name = algo  # the algorithm's name, also for the subclasses (which fix it)
         self.algo = algo
         self.n_envs = n_envs
@@ -150,8 +178,11 @@ class SB3Agent(Agent):
         def monitored():
             return Monitor(make_env())
 
-        vec_cls = SubprocVecEnv if self.vec_env == "subproc" and self.n_envs > 1 else DummyVecEnv
-        venv = vec_cls([monitored] * self.n_envs)
+        if self.vec_env == "batched":
+            venv = batched_vec_env(make_env, self.n_envs)
+        else:
+            vec_cls = SubprocVecEnv if self.vec_env == "subproc" and self.n_envs > 1 else DummyVecEnv
+            venv = vec_cls([monitored] * self.n_envs)
         venv.seed(seed)
         cls = getattr(sb3, self.algo.upper())
         kwargs = dict(self.algo_kwargs)

@@ -88,6 +88,14 @@ class BenchConfig:
     env_steps: int = field(default=4096, metadata=_help("Budget: environment steps an agent may train for."))
     planner_iterations: int = field(default=2, metadata=_help("Budget: CEM iterations per planning step (planners)."))
     wall_time_s: float = field(default=60.0, metadata=_help("Budget: training stops after this many seconds."))
+    vec: str | None = field(
+        default=None,
+        metadata=_help(
+            "SB3 agents' training vector env: 'dummy', 'subproc' or 'batched' (one process, physics on MuJoCo's threads; "
+            "runs with the sparse/dense rewards only, learned rewards keep the agent's own). Unset: the agent's own (dummy)."
+        ),
+    )
+    n_envs: int | None = field(default=None, metadata=_help("SB3 agents: training envs stepped together (see --vec). Unset: the agent's own (1)."))
     episodes: int = field(default=10, metadata=_help("Evaluation episodes per run (each on its own unseen seed)."))
     workers: int = field(default=2, metadata=_help("Parallel runs: local processes, or Ray CPUs when starting a local Ray. 0 runs in this process."))
     backend: str = field(default="local", metadata=_help("'local' (process pool) or 'ray' (one remote task per run)."))
@@ -253,6 +261,11 @@ def parse_seeds(value: Any) -> list[int]:
     return list(out)
 
 
+#: the agents ``--vec`` / ``--n-envs`` apply to (stagegym.baselines.sb3), and their vector envs
+SB3_AGENTS: tuple[str, ...] = ("ppo", "sac", "td3", "a2c", "ddpg")
+VEC_ENVS: tuple[str, ...] = ("dummy", "subproc", "batched")
+
+
 def validate(cfg: BenchConfig) -> None:
     """Checks that need no imports of agents or envs (those come in :func:`stagegym.bench.run.plan_bench`)."""
     for key in ("env", "reward", "agent", "seeds"):
@@ -266,6 +279,10 @@ def validate(cfg: BenchConfig) -> None:
             f"the grid has {len(cfg.env)} env x {len(cfg.reward)} reward x {len(cfg.agent)} agent x {len(cfg.seeds)} seed = {size} runs, "
             f"more than {MAX_RUNS}; split it into smaller grids (each with its own --out)."
         )
+    if cfg.vec is not None and cfg.vec not in VEC_ENVS:
+        raise ValueError(f"vec {cfg.vec!r} is not one of {VEC_ENVS}.")
+    if cfg.n_envs is not None and (not isinstance(cfg.n_envs, int) or cfg.n_envs < 1):
+        raise ValueError(f"n_envs={cfg.n_envs!r}: give a positive integer.")
     if cfg.backend not in BACKENDS:
         raise ValueError(f"backend {cfg.backend!r} is not one of {BACKENDS}.")
     if cfg.episodes < 1:
@@ -395,6 +412,11 @@ def expand(cfg: BenchConfig, *, agents: list[str] | None = None, models: dict[tu
                     continue
                 over = cfg.agent_overrides.get(agent, {})
                 kwargs = dict(cfg.agent_kwargs.get(agent, {}))
+                if agent in SB3_AGENTS:
+                    if cfg.vec is not None and (cfg.vec != "batched" or reward in ("sparse", "dense")):
+                        kwargs["vec_env"] = cfg.vec
+                    if cfg.n_envs is not None:
+                        kwargs["n_envs"] = cfg.n_envs
                 for seed in cfg.seeds:
                     specs.append(
                         RunSpec(
