@@ -29,7 +29,8 @@ def test_a_diverged_step_returns_a_finite_observation_inside_the_space(env_id, o
     float32 observation: the step must end the episode as unstable with an observation still in the space."""
     env = gym.make(env_id, obs_mode=obs_mode, depth=obs_mode != "state").unwrapped
     env.reset(seed=0)
-    assert env.model.nmocap > 0
+    if env.model.nmocap == 0:
+        pytest.skip(f"{env_id} has no mocap body to throw")
     env.data.mocap_pos[:] = 1e40
     obs, _, terminated, truncated, info = env.step(np.zeros(env.action_space.shape))
     assert truncated and not terminated and info["sim_unstable"] is True

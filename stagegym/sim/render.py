@@ -37,6 +37,8 @@ class CameraRenderer:
         self.height = int(height)
         self.fast = fast
         self._renderer: mujoco.Renderer | None = None
+        #: heightfield id -> version last uploaded to this context
+        self._hfield_versions: dict[int, int] = {}
 
     def _ensure(self) -> mujoco.Renderer:
         if self._renderer is None:
@@ -57,6 +59,23 @@ class CameraRenderer:
                 flags[flag] = int(not self.fast)
             self._renderer = renderer
         return self._renderer
+
+    def sync_hfield(self, hfield_id: int, version: int) -> None:
+        """Upload a heightfield whose ``model.hfield_data`` changed since ``version`` was last seen.
+
+        Collisions read ``hfield_data`` directly, but a GL context keeps its own copy from when it was made.
+        No context yet: nothing to do (one made later uploads the current field).
+        """
+        if self._renderer is None:
+            self._hfield_versions[hfield_id] = version
+            return
+        if self._hfield_versions.get(hfield_id) == version:
+            return
+        r = self._renderer
+        # mujoco.Renderer has no public upload call; its context and GL context are the ones it renders with
+        r._gl_context.make_current()  # noqa: SLF001
+        mujoco.mjr_uploadHField(self.model, r._mjr_context, hfield_id)  # noqa: SLF001
+        self._hfield_versions[hfield_id] = version
 
     def rgb(self, data: mujoco.MjData) -> np.ndarray:
         """Return a fresh ``(H, W, 3)`` uint8 image of the camera."""

@@ -23,9 +23,14 @@ ALLOWED_WARNINGS = (
 
 
 def test_every_task_is_registered():
-    assert sorted(stagegym.env_ids()) == ["stagegym/KitAssembly-v0", "stagegym/PushBall-v0", "stagegym/Tetris-v0"]
+    assert sorted(stagegym.env_ids()) == [
+        "stagegym/KitAssembly-v0", "stagegym/PileLoading-v0", "stagegym/PushBall-v0", "stagegym/Tetris-v0"
+    ]
     stages = {i: gym.make(i).unwrapped.task.num_stages for i in ENV_IDS}
-    assert stages == {"stagegym/Tetris-v0": 4, "stagegym/KitAssembly-v0": 5, "stagegym/PushBall-v0": 3, "stagegym/TemplateReach-v0": 2}
+    assert stages == {
+        "stagegym/Tetris-v0": 4, "stagegym/KitAssembly-v0": 5, "stagegym/PushBall-v0": 3, "stagegym/PileLoading-v0": 3,
+        "stagegym/TemplateReach-v0": 2,
+    }
 
 
 @pytest.mark.parametrize("obs_mode", ["state", "pixels", "pixels+state"])
@@ -83,10 +88,15 @@ def test_different_seeds_randomise_the_initial_state(env_id):
     assert np.ptp(starts[:, proprio:], axis=0).max() > 0.02  # props / targets moved by centimetres
 
 
+#: a family kwarg that is not the default, per env (the ABB desk envs and the template take ``control``)
+FAMILY_KWARG = {"stagegym/PileLoading-v0": ("season", "winter")}
+
+
 def test_pickle_round_trip(env_id):
-    env = gym.make(env_id, obs_mode="state", reward_type="dense", control="joint")
+    key, value = FAMILY_KWARG.get(env_id, ("control", "joint"))
+    env = gym.make(env_id, obs_mode="state", reward_type="dense", **{key: value})
     clone = pickle.loads(pickle.dumps(env))
-    assert clone.unwrapped.reward_type == "dense" and clone.unwrapped.control == "joint"
+    assert clone.unwrapped.reward_type == "dense" and clone.unwrapped.init_kwargs[key] == value
     a, _ = env.reset(seed=3)
     b, _ = clone.reset(seed=3)
     assert np.array_equal(a, b)
@@ -172,7 +182,8 @@ def test_observation_modes(env_id, obs_mode, depth):
     if depth:
         d = obs["depth"]
         assert d.shape == (40, 48, 1) and d.dtype == np.float32
-        assert 0.2 < float(d.min()) < 1.5 < float(d.max()) <= 3.0  # metres; the background is clipped to 3
+        far = env.unwrapped.max_depth
+        assert 0.2 < float(d.min()) < 1.5 < float(d.max()) <= far  # metres; the background is clipped to max_depth
         assert not np.shares_memory(d, obs2["depth"])
     if obs_mode == "pixels+state":
         assert obs["state"].shape == (env.unwrapped._state_dim(),)
@@ -183,7 +194,7 @@ def test_render_presentation_frame(env_id):
     env.reset(seed=0)
     frame = env.render()
     assert frame.shape == (80, 96, 3) and frame.dtype == np.uint8 and frame.std() > 5
-    assert env.metadata["render_fps"] == 20
+    assert env.metadata["render_fps"] == round(env.unwrapped.task.control_hz)
 
 
 def test_make_without_import_uses_module_prefix():

@@ -9,7 +9,6 @@ demonstrations); they never change it.
 
 from __future__ import annotations
 
-import math
 from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -18,6 +17,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from stagegym.envs.abb.base import wrap_angle
+from stagegym.envs.experts import expert_args
 
 if TYPE_CHECKING:
     from stagegym.envs.abb.base import AbbDeskEnv
@@ -64,21 +64,9 @@ class ScriptedExpert(ABC):
                 f"{env.task.env_id}: the scripted expert drives the tool; make the env with control='ee' "
                 f"(got control={env.control!r})."
             )
-        if mistake is not None and mistake not in self.MISTAKES:
-            raise ValueError(f"{env.task.env_id}: unknown mistake {mistake!r}; choose from {sorted(self.MISTAKES)} or None.")
-        try:
-            std = float(noise)
-        except (TypeError, ValueError):
-            std = math.nan
-        # NaN passes a `noise < 0` test, and NaN noise turns every action into a saturated one
-        if not math.isfinite(std) or std < 0:
-            raise ValueError(f"{env.task.env_id}: expert noise must be a finite number >= 0 (an action std); got {noise!r}.")
+        self.noise, self.rng = expert_args(env, noise, mistake, self.MISTAKES, seed)
         self.env = env
-        self.noise = std
         self.mistake = mistake
-        if seed is None:
-            seed = int(env.np_random.integers(2**31))
-        self.rng = np.random.default_rng(seed)
         self.phases = self.build_phases()
         self.index = 0
         self.steps_in_phase = 0
