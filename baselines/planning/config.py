@@ -85,6 +85,10 @@ class CEMConfig:
         stage_loop: settings of the stage-wise loop.
         scratch_kwargs: constructor kwargs overriding the real env's for the scratch env (e.g.
             ``{"obs_mode": "pixels"}`` for a pixel reward while acting on states).
+        threads: how candidates are stepped. 1: one after another on one scratch env. Otherwise all
+            of a round's candidates step together in a :class:`~stagegym.envs.batched_sim.BatchedSim`
+            (one twin per candidate, physics on MuJoCo's threads, the family's batched controller) on
+            ``threads`` shards (0: one per CPU). Scores are bit-identical either way; needs ``lean``.
     """
 
     population: int = 32
@@ -109,6 +113,7 @@ class CEMConfig:
     stagewise: bool = False
     stage_loop: StageLoopConfig = field(default_factory=StageLoopConfig)
     scratch_kwargs: dict[str, Any] | None = None
+    threads: int = 1
 
     def validate(self) -> None:
         """Raise ValueError naming the bad field (called by the planner before anything runs)."""
@@ -143,4 +148,8 @@ class CEMConfig:
                 f"CEMConfig.reward must be 'auto', 'env', 'dense', 'sparse' or a callable (obs, info) -> float; "
                 f"got {self.reward!r}."
             )
+        if not isinstance(self.threads, (int, np.integer)) or self.threads < 0:
+            raise ValueError(f"CEMConfig.threads must be 1 (sequential), 0 (all CPUs) or more; got {self.threads!r}.")
+        if self.threads != 1 and not self.lean:
+            raise ValueError("CEMConfig.threads != 1 steps candidates through the batched simulate: it needs lean=True.")
         self.stage_loop.validate()

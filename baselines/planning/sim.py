@@ -67,6 +67,7 @@ from stagegym.baselines.planning.search import cem_search
 from stagegym.baselines.planning.stage_loop import Judge, StageLoop, StageReward, oracle_judge, oracle_stage_reward
 from stagegym.contracts import Agent, Budget, EnvFactory, Policy, RewardModel, tile_state
 from stagegym.envs.base import StageEnv, env_reward
+from stagegym.envs.batched_sim import BatchedSim
 from stagegym.wrappers.base import EnvReward, LearnedReward, find_reward_wrapper, reward_observation
 
 #: the score a diverged candidate gets: below any real score, so it is chosen only if all diverge
@@ -89,6 +90,27 @@ def default_hold_dims(env: gym.Env) -> tuple[int, ...]:
     from stagegym.envs.abb.base import AbbDeskEnv
 
     return (int(env.unwrapped.action_space.shape[0]) - 1,) if isinstance(env.unwrapped, AbbDeskEnv) else ()
+
+
+@dataclass
+class _Scoring:
+    """What scoring one batch of candidates keeps per candidate (totals, potentials, model inputs)."""
+
+    kind: str
+    terminal: bool
+    stage: int | None
+    stage_reward: Any
+    stage_needs_obs: bool
+    weights: np.ndarray
+    horizon: int
+    totals: list[float]
+    model_obs: list[list[dict[str, np.ndarray]]]
+    model_w: list[list[float]]
+    needs_obs: bool = False
+    tail: np.ndarray | None = None
+    phi0: list[float] | None = None
+    prev_phi: list[float] | None = None
+    stage0: list[int] | None = None
 
 
 @dataclass
@@ -145,6 +167,7 @@ class CEMPlanner:
             )
         self.stats = {"plans": 0, "rollout_steps": 0, "plan_seconds": 0.0}
         self.last_plan: PlanResult | None = None
+        self._sim: BatchedSim | None = None
         self.reset(config.seed)
 
     # ------------------------------------------------------------------ setup
@@ -260,65 +283,112 @@ class CEMPlanner:
         undiscounted sum is).
         """
         cfg = self.config
-        env = self.scratch
         K, H, _ = candidates.shape
-        terminal = cfg.scoring == "terminal"
         kind = self._reward_kind if reward_stage is None else "stage"
         stage_reward = self.stage_loop.stage_reward if reward_stage is not None else None
-        stage_needs_obs = bool(getattr(stage_reward, "needs_obs", False))
-        needs_obs = kind in ("callable", "model") or stage_needs_obs
-        weights = cfg.discount ** np.arange(H)
-        tail = np.concatenate([np.cumsum(weights[::-1])[::-1], [0.0]])  # tail[t] = sum of weights[t:]
-        scores = np.zeros(K)
-        # the reward model's inputs: per candidate, the observations it is scored on and their weights
-        model_obs: list[list[dict[str, np.ndarray]]] = [[] for _ in range(K)]
-        model_w: list[list[float]] = [[] for _ in range(K)]
+        ctx = _Scoring(
+            kind=kind,
+            terminal=cfg.scoring == "terminal",
+            stage=reward_stage,
+            stage_reward=stage_reward,
+            stage_needs_obs=bool(getattr(stage_reward, "needs_obs", False)),
+            weights=cfg.discount ** np.arange(H),
+            horizon=H,
+            totals=[0.0] * K,
+            model_obs=[[] for _ in range(K)],
+            model_w=[[] for _ in range(K)],
+        )
+        ctx.needs_obs = kind in ("callable", "model") or ctx.stage_needs_obs
+        ctx.tail = np.concatenate([np.cumsum(ctx.weights[::-1])[::-1], [0.0]])  # tail[t] = sum of weights[t:]
         steps = 0
-        lean = cfg.lean
-        for i in range(K):
-            env.set_state(root)
-            phi0 = prev_phi = env.potential
-            stage0 = env.stage
-            total = 0.0
-            seq = candidates[i]
+        if cfg.threads != 1:
+            sim = self._batched_sim(K)
+            ids = np.arange(K)
+            sim.set_state(root, ids)
+            envs = sim.envs
+            ctx.phi0 = ctx.prev_phi = [envs[i].potential for i in range(K)]
+            ctx.prev_phi = list(ctx.prev_phi)
+            ctx.stage0 = [envs[i].stage for i in range(K)]
+            alive = np.ones(K, dtype=bool)
             for t in range(H):
-                if lean:
-                    completed, unstable, terminated = env.simulate(seq[t])
-                else:
-                    obs, _, terminated, unstable, info = env.step(seq[t])
-                    completed = info["stage_completed"]
-                steps += 1
-                if unstable:
-                    total = UNSTABLE_SCORE
+                ids = np.flatnonzero(alive)
+                if not len(ids):
                     break
-                final = terminated or t == H - 1
-                if terminal and not final:
-                    continue
-                if kind in ("dense", "sparse"):
-                    if terminal:
-                        total = env.potential - phi0 if kind == "dense" else float(env.stage - stage0)
+                completed, unstable, terminated = sim.simulate(candidates[ids, t], ids)
+                steps += len(ids)
+                for i, c, u, term in zip(ids.tolist(), completed.tolist(), unstable.tolist(), terminated.tolist()):
+                    alive[i] = self._score_step(ctx, i, envs[i], t, c, u, term)
+        else:
+            env = self.scratch
+            lean = cfg.lean
+            ctx.phi0, ctx.prev_phi, ctx.stage0 = [0.0] * K, [0.0] * K, [0] * K
+            for i in range(K):
+                env.set_state(root)
+                ctx.phi0[i] = ctx.prev_phi[i] = env.potential
+                ctx.stage0[i] = env.stage
+                seq = candidates[i]
+                for t in range(H):
+                    obs = info = None
+                    if lean:
+                        completed, unstable, terminated = env.simulate(seq[t])
                     else:
-                        total += weights[t] * env_reward(kind, completed, prev_phi, env.potential)
-                        prev_phi = env.potential
-                    continue
-                # state scores: weight of this step (and of the rest of the horizon if the task ends here)
-                w = 1.0 if terminal else float(tail[t] if terminated else weights[t])
-                if lean and needs_obs:
-                    obs = env.observe()
-                    info = env.ground_truth(completed)
-                if kind == "stage":
-                    total += w * float(stage_reward(env, reward_stage, obs if stage_needs_obs else None))
-                elif kind == "callable":
-                    total += w * float(self._reward_fn(obs, info))
-                else:  # the reward model scores all candidates in one batch per time step, below
-                    model_obs[i].append(reward_observation(self._reward_model, obs, env))
-                    model_w[i].append(w)
-                if terminated:
-                    break
-            scores[i] = total
+                        obs, _, terminated, unstable, info = env.step(seq[t])
+                        completed = info["stage_completed"]
+                    steps += 1
+                    if not self._score_step(ctx, i, env, t, completed, unstable, terminated, obs, info):
+                        break
+        scores = np.array(ctx.totals, dtype=np.float64)
         if kind == "model":
-            scores += self._score_model(model_obs, model_w, scores == UNSTABLE_SCORE)
+            scores += self._score_model(ctx.model_obs, ctx.model_w, scores == UNSTABLE_SCORE)
         return scores, steps
+
+    def _score_step(
+        self, ctx: _Scoring, i: int, env: StageEnv, t: int, completed: int, unstable: bool, terminated: bool, obs: Any = None, info: Any = None
+    ) -> bool:
+        """Add step ``t`` of candidate ``i`` (now in ``env``) to its score; whether to step it on."""
+        if unstable:
+            ctx.totals[i] = UNSTABLE_SCORE
+            return False
+        final = terminated or t == ctx.horizon - 1
+        if ctx.terminal and not final:
+            return True
+        kind = ctx.kind
+        if kind in ("dense", "sparse"):
+            if ctx.terminal:
+                ctx.totals[i] = env.potential - ctx.phi0[i] if kind == "dense" else float(env.stage - ctx.stage0[i])
+            else:
+                ctx.totals[i] += ctx.weights[t] * env_reward(kind, completed, ctx.prev_phi[i], env.potential)
+                ctx.prev_phi[i] = env.potential
+            return True
+        # state scores: weight of this step (and of the rest of the horizon if the task ends here)
+        w = 1.0 if ctx.terminal else float(ctx.tail[t] if terminated else ctx.weights[t])
+        if obs is None and ctx.needs_obs:
+            obs = env.observe()
+            info = env.ground_truth(completed)
+        if kind == "stage":
+            ctx.totals[i] += w * float(ctx.stage_reward(env, ctx.stage, obs if ctx.stage_needs_obs else None))
+        elif kind == "callable":
+            ctx.totals[i] += w * float(self._reward_fn(obs, info))
+        else:  # the reward model scores all candidates in one batch per time step, in _score_model
+            ctx.model_obs[i].append(reward_observation(self._reward_model, obs, env))
+            ctx.model_w[i].append(w)
+        return not terminated
+
+    def _batched_sim(self, count: int) -> BatchedSim:
+        """The twins the candidates step in (``threads != 1``), made on first use, grown when a round has more."""
+        sim = self._sim
+        if sim is None or len(sim) < count:
+            if sim is not None:
+                sim.close()
+            overrides = {k: v for k, v in (self.config.scratch_kwargs or {}).items()}
+            sim = self._sim = BatchedSim(self.base, count, num_threads=self.config.threads, **overrides)
+        return sim
+
+    def close(self) -> None:
+        """Stop the batched sim's threads (``threads != 1``); the planner can still plan (it makes a new one)."""
+        if self._sim is not None:
+            self._sim.close()
+            self._sim = None
 
     def _score_model(self, obs: list[list[dict[str, np.ndarray]]], weights: list[list[float]], unstable: np.ndarray) -> np.ndarray:
         """Weighted reward-model returns of K candidates, each from its own copy of the live reward state.

@@ -18,7 +18,6 @@ which must give the same bits (the ABB family's do).
 
 from __future__ import annotations
 
-import os
 from collections.abc import Sequence
 from typing import Any
 
@@ -28,7 +27,8 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space, create_empty_array
 
 from stagegym.envs.base import StageEnv, env_reward
-from stagegym.sim.batched import PhysicsShard, ShardPool
+from stagegym.envs.batched_sim import Shards
+from stagegym.sim.batched import PhysicsShard
 
 
 #: the info keys every StageEnv reports (kept as arrays; a task's further keys go through ``_add_info``)
@@ -108,9 +108,6 @@ class StageVectorEnv(VectorEnv):
         mode = autoreset_mode if isinstance(autoreset_mode, AutoresetMode) else AutoresetMode(autoreset_mode)
         if mode == AutoresetMode.DISABLED:
             raise ValueError("autoreset_mode=DISABLED is not supported; use NEXT_STEP (default) or SAME_STEP.")
-        threads = (os.cpu_count() or 1) if num_threads is None else int(num_threads)
-        if threads < 1:
-            raise ValueError(f"num_threads must be >= 1; got {num_threads!r}.")
         self.num_envs = int(num_envs)
         self.autoreset_mode = mode
         self.envs: list[StageEnv] = [env_class(**env_kwargs) for _ in range(self.num_envs)]
@@ -125,17 +122,9 @@ class StageVectorEnv(VectorEnv):
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.frame_skip = first.frame_skip
 
-        # shards: contiguous slices, as even as possible
-        n_shards = max(1, min(threads, self.num_envs))
-        bounds = np.linspace(0, self.num_envs, n_shards + 1).round().astype(int)
-        self._slices = [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]
-        self._shards = [PhysicsShard([e.model for e in self.envs[s]]) for s in self._slices]
-        hooks_cls = env_class._batched_hooks() or BatchedHooks
-        self._hooks = [hooks_cls(self.envs[s]) for s in self._slices]
-        for hooks, shard in zip(self._hooks, self._shards):
-            hooks.bind(shard)
-        self._pool = ShardPool(n_shards)
-        self.num_threads = n_shards
+        sh = Shards.build(self.envs, num_threads)
+        self._slices, self._shards, self._hooks, self._pool = sh.slices, sh.physics, sh.hooks, sh.pool
+        self.num_threads = len(sh.slices)
 
         n, stages = self.num_envs, self.task.num_stages
         self._obs = create_empty_array(self.single_observation_space, n=n, fn=np.zeros)

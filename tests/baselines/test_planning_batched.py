@@ -1,0 +1,89 @@
+"""CEM-sim with its candidates stepped together (CEMConfig.threads != 1, stagegym.envs.batched_sim): the
+same scores and plans as stepping them one after another, and the threads go away."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from stagegym.baselines.planning import CEMConfig, CEMPlanner
+from stagegym.envs.batched_sim import BatchedSim
+
+SMALL = dict(population=10, elites=3, iterations=2, horizon=6, replan_every=2)
+
+
+def _plans(env_id: str, threads: int, steps: int, **config) -> tuple[list[float], np.ndarray, np.ndarray]:
+    env = gym.make(env_id, reward_type="dense")
+    planner = CEMPlanner(env, CEMConfig(**{**SMALL, **config, "threads": threads}))
+    obs, _ = env.reset(seed=4)
+    scores, actions = [], []
+    for _ in range(steps):
+        action = planner(obs)
+        actions.append(action)
+        if planner.last_plan is not None:
+            scores.append(planner.last_plan.best_score)
+        obs, *_ = env.step(action)
+    state = env.unwrapped.get_state()
+    planner.close()
+    return scores, np.array(actions), state
+
+
+@pytest.mark.parametrize(
+    ("env_id", "config"),
+    [
+        ("stagegym/PushBall-v0", {}),
+        ("stagegym/Tetris-v0", {"scoring": "terminal"}),
+        ("stagegym/KitAssembly-v0", {"stagewise": True}),
+        ("stagegym/PushBall-v0", {"reward": "sparse", "discount": 0.9}),
+    ],
+)
+def test_batched_candidates_give_the_same_plans(env_id, config):
+    one = _plans(env_id, 1, 6, **config)
+    two = _plans(env_id, 2, 6, **config)
+    assert one[0] == two[0]  # best scores of every plan, exactly
+    np.testing.assert_array_equal(one[1], two[1])
+    np.testing.assert_array_equal(one[2], two[2])
+
+
+def test_batched_scores_with_a_callable_reward_match():
+    env = gym.make("stagegym/PushBall-v0")
+    env.reset(seed=1)
+
+    def reward(obs, info):
+        return float(obs[15]) - 0.1 * float(info["stage"])
+
+    root = env.unwrapped.get_state()
+    cands = np.random.default_rng(0).uniform(-1, 1, (7, 5, 5))
+    seq = CEMPlanner(env, CEMConfig(**SMALL, reward=reward))
+    par = CEMPlanner(env, CEMConfig(**SMALL, reward=reward, threads=2))
+    s1, n1 = seq.score(root, cands)
+    s2, n2 = par.score(root, cands)
+    np.testing.assert_array_equal(s1, s2)
+    assert n1 == n2
+    np.testing.assert_array_equal(env.unwrapped.get_state(), root)  # the real env is untouched
+    par.close()
+
+
+def test_batched_sim_matches_simulate_and_closes():
+    env = gym.make("stagegym/Tetris-v0").unwrapped
+    env.reset(seed=2)
+    root = env.get_state()
+    sim = BatchedSim(env, 3, num_threads=2)
+    assert sim.num_threads == 2 and sim._shards.pool.threads_alive == 1
+    twin = env.copy()
+    acts = np.random.default_rng(1).uniform(-1, 1, (12, 3, 5))
+    sim.set_state(root)
+    for i in range(3):
+        twin.set_state(root)
+        for t in range(12):
+            expected = twin.simulate(acts[t, i])
+            got = sim.simulate(acts[t, i : i + 1], np.array([i]))
+            assert (got[0][0], got[1][0], got[2][0]) == tuple(expected)
+        np.testing.assert_array_equal(sim.envs[i].get_state(), twin.get_state())
+    sim.close()
+    assert sim._shards.pool.threads_alive == 0
+    with pytest.raises(RuntimeError, match="closed"):
+        sim.simulate(acts[0], None)
+    with pytest.raises(ValueError, match="threads"):
+        CEMConfig(threads=2, lean=False).validate()
