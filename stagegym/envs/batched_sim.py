@@ -12,34 +12,43 @@ between the two freely.
 from __future__ import annotations
 
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from stagegym.envs.base import StageEnv
-from stagegym.sim.batched import PhysicsShard, ShardPool
+from stagegym.sim.batched import PhysicsPool, PhysicsShard, ShardPool
 
 
 @dataclass
 class Shards:
-    """How a list of envs is split for batched stepping: contiguous slices, one physics shard, one set of
-    batched hooks and one pool thread (the caller's for shard 0) per slice."""
+    """How a list of envs is split for batched stepping: contiguous slices, one physics shard and one set
+    of batched hooks per slice, and the threads that run them.
+
+    Two ways to run a step (:meth:`step`): ``pipelined`` (state observations): the calling thread runs
+    every shard's Python and hands its physics to a :class:`PhysicsPool` worker (``2 x threads``
+    shards, so the Python of one overlaps the physics of others); otherwise (pixel observations, where
+    rendering dominates) each shard is owned by one :class:`ShardPool` thread that runs its Python,
+    physics and rendering (GL contexts stay on the thread that made them).
+    """
 
     slices: list[slice]
     physics: list[PhysicsShard]
     hooks: list  # list[BatchedHooks]
-    pool: ShardPool
+    pool: ShardPool | None
+    workers: PhysicsPool | None
 
     @classmethod
-    def build(cls, envs: Sequence[StageEnv], num_threads: int | None) -> Shards:
+    def build(cls, envs: Sequence[StageEnv], num_threads: int | None, *, pipelined: bool = True) -> Shards:
         from stagegym.envs.vector import BatchedHooks
 
         threads = (os.cpu_count() or 1) if num_threads is None or num_threads == 0 else int(num_threads)
         if threads < 1:
             raise ValueError(f"num_threads must be >= 1 (or 0/None for all CPUs); got {num_threads!r}.")
         n = len(envs)
-        n_shards = max(1, min(threads, n))
+        n_shards = max(1, min(2 * threads if pipelined else threads, n))
         bounds = np.linspace(0, n, n_shards + 1).round().astype(int)
         slices = [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]
         physics = [PhysicsShard([e.model for e in envs[s]]) for s in slices]
@@ -47,7 +56,54 @@ class Shards:
         hooks = [hooks_cls(list(envs[s])) for s in slices]
         for h, p in zip(hooks, physics):
             h.bind(p)
-        return cls(slices, physics, hooks, ShardPool(n_shards))
+        if pipelined:
+            return cls(slices, physics, hooks, None, PhysicsPool(min(threads, n_shards)))
+        return cls(slices, physics, hooks, ShardPool(n_shards), None)
+
+    @property
+    def threads(self) -> int:
+        """Threads that run physics at once."""
+        return self.workers.threads if self.workers is not None else self.pool.num_shards
+
+    @property
+    def threads_alive(self) -> int:
+        return self.workers.threads_alive if self.workers is not None else self.pool.threads_alive
+
+    def each(self, fn: Callable[[int], Any]) -> list[Any]:
+        """``fn(k)`` for every shard: on the shard's own thread, or (pipelined) here, one after another."""
+        if self.pool is not None:
+            return self.pool.run(fn)
+        return [fn(k) for k in range(len(self.slices))]
+
+    def step(self, pre: Callable[[int], np.ndarray], post: Callable[[int, np.ndarray], None], nstep: int) -> None:
+        """One control step of every shard: ``pre(k)`` writes the controls and returns the shard-local ids to
+        step, then ``nstep`` physics substeps of those, then ``post(k, ids)``."""
+
+        def physics(k: int, ids: np.ndarray) -> None:
+            self.physics[k].step(None if len(ids) == len(self.physics[k]) else ids, nstep)
+
+        if self.pool is not None:
+
+            def run(k: int) -> None:
+                ids = pre(k)
+                physics(k, ids)
+                post(k, ids)
+
+            self.pool.run(run)
+            return
+        pending: list[tuple[int, np.ndarray, Any]] = []
+        try:
+            for k in range(len(self.slices)):
+                ids = pre(k)
+                pending.append((k, ids, self.workers.submit(physics, k, ids) if len(ids) else None))
+        finally:
+            for _, _, future in pending:  # never leave a shard stepping behind an error
+                if future is not None:
+                    future.exception()
+        for k, ids, future in pending:
+            if future is not None:
+                future.result()
+            post(k, ids)
 
     def shard_of(self, i: int) -> int:
         for k, s in enumerate(self.slices):
@@ -59,6 +115,12 @@ class Shards:
         """The shard-local indices of those global ``ids`` that lie in shard ``k`` (int32, sorted)."""
         s = self.slices[k]
         return (ids[(ids >= s.start) & (ids < s.stop)] - s.start).astype(np.int32)
+
+    def close(self) -> None:
+        if self.pool is not None:
+            self.pool.close()
+        if self.workers is not None:
+            self.workers.close()
 
 
 class BatchedSim:
@@ -76,28 +138,29 @@ class BatchedSim:
         kwargs = {"render_mode": None, **overrides}
         self.envs: list[StageEnv] = [env.copy(**kwargs) for _ in range(count)]
         self.frame_skip = self.envs[0].frame_skip
-        self._shards = Shards.build(self.envs, num_threads)
-        self.num_threads = len(self._shards.slices)
+        self._shards = Shards.build(self.envs, num_threads, pipelined=True)
+        self.num_threads = self._shards.threads
         self.closed = False
 
     def __len__(self) -> int:
         return len(self.envs)
 
+    @property
+    def threads_alive(self) -> int:
+        """Worker threads still running (0 after :meth:`close`)."""
+        return self._shards.threads_alive
+
     def set_state(self, state: np.ndarray, ids: np.ndarray | None = None) -> None:
         """Put twins ``ids`` (default: all) in ``state`` (validated as by :meth:`StageEnv.set_state`)."""
         ids = np.arange(len(self.envs)) if ids is None else np.asarray(ids)
-        self.envs[int(ids[0])].set_state(state)  # validates once, with the env's own error messages
         sh = self._shards
-
-        def run(k: int) -> None:
+        for k in range(len(sh.slices)):
             start = sh.slices[k].start
             for j in sh.local(k, ids).tolist():
                 env = self.envs[start + j]
                 env.set_state(state)
                 sh.physics[k].load(j, env.data)
                 sh.hooks[k].after_reset(j)
-
-        sh.pool.run(run)
 
     def simulate(self, actions: np.ndarray, ids: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """One control step of twins ``ids`` (default: all) with ``actions`` (one float64 row each, inside
@@ -115,17 +178,20 @@ class BatchedSim:
         sh = self._shards
         row_of = {int(i): r for r, i in enumerate(ids.tolist())}
 
-        def run(k: int) -> None:
-            local = sh.local(k, ids)
-            if not len(local):
-                return
+        def rows(k: int, local: np.ndarray) -> list[int]:
             start = sh.slices[k].start
-            rows = [row_of[start + j] for j in local.tolist()]
-            hooks, phys = sh.hooks[k], sh.physics[k]
-            hooks.apply_actions(local, actions[rows])
-            hooks.push(local)
-            phys.step(None if len(local) == len(phys) else local, self.frame_skip)
-            for row, j in zip(rows, local.tolist()):
+            return [row_of[start + j] for j in local.tolist()]
+
+        def pre(k: int) -> np.ndarray:
+            local = sh.local(k, ids)
+            if len(local):
+                sh.hooks[k].apply_actions(local, actions[rows(k, local)])
+                sh.hooks[k].push(local)
+            return local
+
+        def post(k: int, local: np.ndarray) -> None:
+            start, phys = sh.slices[k].start, sh.physics[k]
+            for row, j in zip(rows(k, local), local.tolist()):
                 env = self.envs[start + j]
                 phys.fetch(j, env.data)
                 env._tick += 1
@@ -135,7 +201,7 @@ class BatchedSim:
                     env._needs_reset = True
                 completed[row], unstable[row], terminated[row] = c, u, done
 
-        sh.pool.run(run)
+        sh.step(pre, post, self.frame_skip)
         return completed, unstable, terminated
 
     def close(self) -> None:
@@ -144,9 +210,9 @@ class BatchedSim:
         self.closed = True
         sh = self._shards
         try:
-            sh.pool.run(lambda k: [env.close() for env in self.envs[sh.slices[k]]])
+            sh.each(lambda k: [env.close() for env in self.envs[sh.slices[k]]])
         finally:
-            sh.pool.close()
+            sh.close()
 
     def __del__(self) -> None:  # a planner dropped without close() must not leave threads behind
         try:

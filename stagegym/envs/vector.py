@@ -122,9 +122,12 @@ class StageVectorEnv(VectorEnv):
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.frame_skip = first.frame_skip
 
-        sh = Shards.build(self.envs, num_threads)
-        self._slices, self._shards, self._hooks, self._pool = sh.slices, sh.physics, sh.hooks, sh.pool
-        self.num_threads = len(sh.slices)
+        # state observations: pipelined (Python here, physics on worker threads); pixels: each shard on
+        # its own thread, rendering included (see Shards)
+        sh = Shards.build(self.envs, num_threads, pipelined=first.obs_mode == "state")
+        self._sh = sh
+        self._slices, self._shards, self._hooks = sh.slices, sh.physics, sh.hooks
+        self.num_threads = sh.threads
 
         n, stages = self.num_envs, self.task.num_stages
         self._obs = create_empty_array(self.single_observation_space, n=n, fn=np.zeros)
@@ -138,6 +141,7 @@ class StageVectorEnv(VectorEnv):
         self._potential = np.zeros(n, dtype=np.float64)
         self._unstable = np.zeros(n, dtype=np.bool_)
         self._autoreset = np.zeros(n, dtype=np.bool_)
+        self._previous = np.zeros(n, dtype=np.float64)  # each env's potential before the step
         self._extra_info: dict[int, dict[str, Any]] = {}
         self._started = False
         self._final: dict[int, tuple[Any, dict[str, Any]]] = {}
@@ -172,7 +176,7 @@ class StageVectorEnv(VectorEnv):
         self._truncated[mask] = False
         self._autoreset[mask] = False
         ids = np.flatnonzero(mask)
-        self._pool.run(lambda k: self._reset_shard(k, ids, seeds))
+        self._sh.each(lambda k: self._reset_shard(k, ids, seeds))
         return self._obs_copy(), self._infos(mask)
 
     def step(self, actions: Any):
@@ -182,7 +186,7 @@ class StageVectorEnv(VectorEnv):
         resets = self._autoreset.copy() if self.autoreset_mode == AutoresetMode.NEXT_STEP else np.zeros(self.num_envs, bool)
         act = self._check_actions(actions, ~resets)
         self._final.clear()
-        self._pool.run(lambda k: self._step_shard(k, act, resets))
+        self._sh.step(lambda k: self._pre_shard(k, act, resets), lambda k, ids: self._post_shard(k, ids, resets), self.frame_skip)
         infos = self._infos(np.ones(self.num_envs, dtype=np.bool_))
         if self.autoreset_mode == AutoresetMode.SAME_STEP and self._final:
             for i in sorted(self._final):  # as SyncVectorEnv does: an object array and a dict of masked arrays
@@ -204,11 +208,12 @@ class StageVectorEnv(VectorEnv):
             for i in range(s.start, s.stop):
                 frames[i] = self.envs[i].render()
 
-        self._pool.run(shard)
+        self._sh.each(shard)
         return tuple(frames)
 
     def close_extras(self, **kwargs: Any) -> None:
-        if getattr(self, "_pool", None) is None or self._pool.closed:
+        sh = getattr(self, "_sh", None)
+        if sh is None or self.closed:
             return
 
         def shard(k: int) -> None:  # GL contexts are freed on the thread that made them current
@@ -216,14 +221,14 @@ class StageVectorEnv(VectorEnv):
                 env.close()
 
         try:
-            self._pool.run(shard)
+            sh.each(shard)
         finally:
-            self._pool.close()
+            sh.close()
 
     @property
     def threads_alive(self) -> int:
         """Worker threads still running (0 after ``close()``)."""
-        return self._pool.threads_alive
+        return self._sh.threads_alive
 
     def call(self, name: str, *args: Any, **kwargs: Any) -> tuple[Any, ...]:
         """Call method ``name`` (or read attribute ``name``) of every env (on the caller's thread)."""
@@ -261,31 +266,36 @@ class StageVectorEnv(VectorEnv):
         self._rewards[i] = 0.0
         self._terminated[i] = self._truncated[i] = False
 
-    def _step_shard(self, k: int, act: np.ndarray, resets: np.ndarray) -> None:
+    def _pre_shard(self, k: int, act: np.ndarray, resets: np.ndarray) -> np.ndarray:
+        """Controls of shard ``k``'s stepping envs (those not reset on this step); their local ids."""
         s = self._slices[k]
-        shard, hooks = self._shards[k], self._hooks[k]
-        envs = self.envs[s]
-        local_resets = np.flatnonzero(resets[s])
         ids = np.flatnonzero(~resets[s]).astype(np.int32)
         if len(ids):
-            previous = [envs[j]._potential for j in ids.tolist()]
-            hooks.apply_actions(ids, act[s][ids])
-            hooks.push(ids)
-            shard.step(None if len(ids) == len(envs) else ids, self.frame_skip)
-            state_rows = None
-            if self._state_in_obs:
-                state_rows = np.empty((len(ids), self.single_state_dim), dtype=np.float32)
+            envs = self.envs[s]
+            self._previous[s.start + ids] = [envs[j]._potential for j in ids.tolist()]
+            self._hooks[k].apply_actions(ids, act[s][ids])
+            self._hooks[k].push(ids)
+        return ids
+
+    def _post_shard(self, k: int, ids: np.ndarray, resets: np.ndarray) -> None:
+        """After shard ``k``'s physics: each env's stage tracking, observation, reward and info; the resets."""
+        s = self._slices[k]
+        shard, hooks, envs = self._shards[k], self._hooks[k], self.envs[s]
+        if len(ids):
             tracked = []
             for j in ids.tolist():
                 env = envs[j]
                 shard.fetch(j, env.data)
                 env._tick += 1
                 tracked.append(env._track_step())
-            if state_rows is not None:
+            state_rows = None
+            if self._state_in_obs:
+                state_rows = np.empty((len(ids), self.single_state_dim), dtype=np.float32)
                 hooks.state_obs(ids, state_rows)
-            for row, (j, (completed, unstable), before) in enumerate(zip(ids.tolist(), tracked, previous)):
-                self._finish_one(s.start + j, envs[j], completed, unstable, before, None if state_rows is None else state_rows[row])
-        for j in local_resets.tolist():
+            for row, (j, (completed, unstable)) in enumerate(zip(ids.tolist(), tracked)):
+                i = s.start + j
+                self._finish_one(i, envs[j], completed, unstable, float(self._previous[i]), None if state_rows is None else state_rows[row])
+        for j in np.flatnonzero(resets[s]).tolist():
             self._reset_one(k, s.start + j, None)
 
     def _finish_one(self, i: int, env: StageEnv, completed: int, unstable: bool, previous: float, state: np.ndarray | None) -> None:

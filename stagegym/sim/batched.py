@@ -17,6 +17,7 @@ from __future__ import annotations
 import queue
 import threading
 from collections.abc import Callable, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Any
 
 import mujoco
@@ -146,3 +147,35 @@ class ShardPool:
             q.put(None)
         for t in self._threads:
             t.join(timeout=10.0)
+
+
+class PhysicsPool:
+    """``threads`` persistent workers that only run physics calls (GIL-free inside MuJoCo).
+
+    The pipelined stepping of the batched envs: the calling thread runs all the Python (controller,
+    stage checks, observations) and hands each shard's ``step`` to a worker as soon as its controls are
+    written, so one shard's Python overlaps the others' physics. Unlike :class:`ShardPool`, whose threads
+    each run a shard's Python too, the workers here barely touch the GIL, so the threads do not queue
+    for it at every small MuJoCo call (the cost that made thread-per-shard stepping scale badly).
+    """
+
+    def __init__(self, threads: int, name: str = "stagegym-physics") -> None:
+        if threads < 1:
+            raise ValueError(f"PhysicsPool needs at least one thread; got {threads}.")
+        self.threads = threads
+        self._executor = ThreadPoolExecutor(max_workers=threads, thread_name_prefix=name)
+        self.closed = False
+
+    def submit(self, fn: Callable[..., Any], *args: Any) -> Future:
+        if self.closed:
+            raise RuntimeError("PhysicsPool.submit after close(); make a new batched env.")
+        return self._executor.submit(fn, *args)
+
+    @property
+    def threads_alive(self) -> int:
+        return sum(t.is_alive() for t in getattr(self._executor, "_threads", ()))
+
+    def close(self) -> None:
+        if not self.closed:
+            self.closed = True
+            self._executor.shutdown(wait=True)

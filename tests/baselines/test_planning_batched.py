@@ -70,7 +70,7 @@ def test_batched_sim_matches_simulate_and_closes():
     env.reset(seed=2)
     root = env.get_state()
     sim = BatchedSim(env, 3, num_threads=2)
-    assert sim.num_threads == 2 and sim._shards.pool.threads_alive == 1
+    assert sim.num_threads == 2
     twin = env.copy()
     acts = np.random.default_rng(1).uniform(-1, 1, (12, 3, 5))
     sim.set_state(root)
@@ -81,8 +81,10 @@ def test_batched_sim_matches_simulate_and_closes():
             got = sim.simulate(acts[t, i : i + 1], np.array([i]))
             assert (got[0][0], got[1][0], got[2][0]) == tuple(expected)
         np.testing.assert_array_equal(sim.envs[i].get_state(), twin.get_state())
+    sim.simulate(acts[0], None)
+    assert sim.threads_alive >= 1
     sim.close()
-    assert sim._shards.pool.threads_alive == 0
+    assert sim.threads_alive == 0
     with pytest.raises(RuntimeError, match="closed"):
         sim.simulate(acts[0], None)
     with pytest.raises(ValueError, match="threads"):

@@ -271,13 +271,17 @@ def test_a_diverging_env_truncates_alone():
         ref.close()
 
 
-def test_close_frees_the_threads():
+@pytest.mark.parametrize("obs_mode", ["state", "pixels"])
+def test_close_frees_the_threads(obs_mode):
     before = threading.active_count()
-    venv = gym.make_vec("stagegym/PushBall-v0", num_envs=4, vectorization_mode="vector_entry_point", num_threads=3, obs_mode="pixels", width=16, height=16)
+    venv = gym.make_vec("stagegym/PushBall-v0", num_envs=4, vectorization_mode="vector_entry_point", num_threads=3, obs_mode=obs_mode, width=16, height=16)
     inner = venv.unwrapped
-    assert inner.num_threads == 3 and inner.threads_alive == 2  # the caller's thread runs shard 0
     venv.reset(seed=0)
     venv.step(np.zeros((4, 5), np.float32))
+    # state: the caller runs the Python, up to 3 workers (started as needed) the physics;
+    # pixels: the caller runs shard 0, 2 threads the others
+    assert inner.num_threads == 3
+    assert 1 <= inner.threads_alive <= 3 if obs_mode == "state" else inner.threads_alive == 2
     venv.close()
     assert inner.threads_alive == 0 and inner.closed
     assert threading.active_count() <= before
