@@ -135,7 +135,10 @@ class MinariWriter:
             if not overwrite:
                 raise FileExistsError(f"a Minari dataset {ident!r} exists at {self.folder}; pass --overwrite or choose another --minari-id.")
             shutil.rmtree(self.folder)
-        spec = dataclasses.replace(gym.spec(meta.env_id), kwargs={**gym.spec(meta.env_id).kwargs, **meta.env_kwargs})
+        registered = gym.spec(meta.env_id)
+        # the recording kwargs, so recover_environment() makes the env that made the observations; no vector
+        # entry point (a callable object: EnvSpec.to_json refuses it, and gym.make does not use it)
+        spec = dataclasses.replace(registered, kwargs={**registered.kwargs, **meta.env_kwargs}, vector_entry_point=None)
         if observation_space is None or action_space is None:
             env = gym.make(spec)
             observation_space, action_space = env.observation_space, env.action_space
