@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from stagegym.envs.base import StageEnv
-from stagegym.sim.batched import PhysicsPool, PhysicsShard, ShardPool
+from stagegym.sim.batched import OwnPhysics, PhysicsPool, PhysicsShard, ShardPool
 
 
 @dataclass
@@ -35,7 +35,7 @@ class Shards:
     """
 
     slices: list[slice]
-    physics: list[PhysicsShard]
+    physics: list[PhysicsShard | OwnPhysics]
     hooks: list  # list[BatchedHooks]
     pool: ShardPool | None
     workers: PhysicsPool | None
@@ -51,8 +51,12 @@ class Shards:
         n_shards = max(1, min(2 * threads if pipelined else threads, n))
         bounds = np.linspace(0, n, n_shards + 1).round().astype(int)
         slices = [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]
-        physics = [PhysicsShard([e.model for e in envs[s]]) for s in slices]
-        hooks_cls = type(envs[0])._batched_hooks() or BatchedHooks
+        if type(envs[0])._simulate is StageEnv._simulate:
+            physics = [PhysicsShard([e.model for e in envs[s]]) for s in slices]
+            hooks_cls = type(envs[0])._batched_hooks() or BatchedHooks
+        else:  # the family steps its own physics: each env's _simulate, the family's per-env hooks
+            physics = [OwnPhysics(envs[s]) for s in slices]
+            hooks_cls = BatchedHooks
         hooks = [hooks_cls(list(envs[s])) for s in slices]
         for h, p in zip(hooks, physics):
             h.bind(p)

@@ -75,6 +75,33 @@ class PhysicsShard:
         self.batch.get_data(j, data)
 
 
+class OwnPhysics:
+    """The physics of envs whose family steps its own physics (overrides ``StageEnv._simulate``, e.g. to
+    update a soil model between substeps): each env's ``_simulate`` on its own ``MjData``, with the
+    :class:`PhysicsShard` interface, so the batched envs stay exact for such a family too (its physics
+    runs on the pool's threads, but not inside one MuJoCo call)."""
+
+    def __init__(self, envs: Sequence[Any]) -> None:
+        self.envs = list(envs)
+
+    def __len__(self) -> int:
+        return len(self.envs)
+
+    def load(self, j: int, data: mujoco.MjData) -> None:
+        """Nothing to copy: the env's own data is the simulation."""
+
+    def push(self, j: int, data: mujoco.MjData) -> None:
+        """Nothing to copy: the env's own data is the simulation."""
+
+    def step(self, ids: np.ndarray | None, nstep: int) -> None:
+        del nstep  # the env's _simulate knows its frame skip
+        for j in range(len(self.envs)) if ids is None else ids.tolist():
+            self.envs[j]._simulate()
+
+    def fetch(self, j: int, data: mujoco.MjData) -> None:
+        """Nothing to copy: the env's own data is the simulation."""
+
+
 class ShardPool:
     """Persistent worker threads, one per shard but the first (the calling thread runs shard 0).
 

@@ -3,9 +3,11 @@ autoreset, seeds, divergence, threads."""
 
 from __future__ import annotations
 
+import math
 import threading
 
 import gymnasium as gym
+import mujoco
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import data_equivalence
@@ -13,6 +15,7 @@ from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
 from stagegym.envs.abb.push_ball import PushBallEnv
 from stagegym.envs.vector import BatchedHooks, StageVectorEnv
+from stagegym.sim.batched import OwnPhysics
 from tests.conftest import ENV_IDS
 
 ABB_IDS = ["stagegym/PushBall-v0", "stagegym/Tetris-v0", "stagegym/KitAssembly-v0"]
@@ -156,6 +159,36 @@ def test_generic_fallback_is_exact_for_a_family_without_batched_hooks():
         assert all(type(h) is BatchedHooks for h in batched._hooks)
         rng = np.random.default_rng(5)
         counts = run_side_by_side(batched, ref, lambda t, obs: rng.uniform(-1, 1, (2, 5)).astype(np.float32), 50, seed=2)
+        assert counts["done"] >= 4
+    finally:
+        batched.close()
+        ref.close()
+
+
+class SubstepPushBall(PushBallEnv):
+    """Steps its own physics, with Python between substeps (what the wheel-loader's soil model does): here
+    a small side force on the ball that changes every 5 substeps."""
+
+    def _simulate(self) -> None:
+        m, d = self.model, self.data
+        self._tick += 1
+        mujoco.mj_step2(m, d)
+        for k in range(1, self.frame_skip):
+            if k % 5 == 0:
+                d.xfrc_applied[self._ball, 0] = 0.02 * math.sin(40.0 * d.time)
+            mujoco.mj_step(m, d)
+        mujoco.mj_step1(m, d)
+
+
+@pytest.mark.parametrize("obs_mode", ["state", "pixels+state"])
+def test_a_family_stepping_its_own_physics_stays_exact(obs_mode):
+    kwargs = {"obs_mode": obs_mode, "width": 16, "height": 16}
+    batched = StageVectorEnv(SubstepPushBall, 2, max_episode_steps=20, **kwargs)
+    ref = SyncVectorEnv([lambda: gym.wrappers.TimeLimit(SubstepPushBall(**kwargs), 20) for _ in range(2)])
+    try:
+        assert all(type(p) is OwnPhysics for p in batched._shards)
+        rng = np.random.default_rng(6)
+        counts = run_side_by_side(batched, ref, lambda t, obs: rng.uniform(-1, 1, (2, 5)).astype(np.float32), 45, seed=9)
         assert counts["done"] >= 4
     finally:
         batched.close()

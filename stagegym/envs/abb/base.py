@@ -36,9 +36,9 @@ def desk_task(name: str, stages: tuple[Stage, ...], max_episode_steps: int) -> T
 
 
 def quat_yaw(quat: np.ndarray) -> float:
-    """Rotation about world z of a (w, x, y, z) quaternion."""
-    w, x, y, z = quat
-    return float(np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)))
+    """Rotation about world z of a (w, x, y, z) quaternion (on floats: it runs in every step's checks)."""
+    w, x, y, z = quat.tolist() if isinstance(quat, np.ndarray) else quat
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
 def yaw_quat(yaw: float) -> np.ndarray:
@@ -156,8 +156,8 @@ class AbbDeskEnv(StageEnv):
         d, arm = self.data, self.arm
         h = arm.h
         buf = self._obs_buf  # filled in place: this runs every step
-        buf[0:7] = d.qpos[h.qpos]
-        buf[7:14] = d.qvel[h.dof]
+        buf[0:7] = d.qpos[arm._qs] if arm._views else d.qpos[h.qpos]
+        buf[7:14] = d.qvel[arm._dof] if arm._views else d.qvel[h.dof]
         fingers = d.qpos[h.finger_qpos].tolist()
         buf[14] = fingers[0] + fingers[1]
         tx, ty, tz = d.site_xpos[h.tcp].tolist()
@@ -168,8 +168,12 @@ class AbbDeskEnv(StageEnv):
             buf[15:24] = (tx, ty, tz, math.sin(yaw), math.cos(yaw), gx - tx, gy - ty, gz - tz, wrap_angle(arm.target_yaw - yaw))
         else:
             buf[15:20] = (tx, ty, tz, math.sin(yaw), math.cos(yaw))
-        buf[24:] = self._task_obs()
+        self._task_obs_into(buf[24:])
         return buf.astype(np.float32)
+
+    def _task_obs_into(self, out: np.ndarray) -> None:
+        """Write the task's observation terms into ``out`` (a task may override this to skip the copies)."""
+        out[:] = self._task_obs()
 
     def _extra_state(self) -> np.ndarray:
         return np.concatenate([self.arm.extra_state(), self._task_extra_state()])

@@ -105,5 +105,5 @@ class AbbBatchedHooks(BatchedHooks):
         else:
             buf[:, 20:24] = 0.0
         for row, j in enumerate(ids.tolist()):
-            buf[row, 24:] = envs[j]._task_obs()
+            envs[j]._task_obs_into(buf[row, 24:])
         out[:] = buf.astype(np.float32)

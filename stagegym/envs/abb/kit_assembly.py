@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import mujoco
 import numpy as np
 
@@ -30,6 +32,7 @@ HANDLE_GRASP_Z = HANDLE[2] + 0.002  # tool height when holding the tab
 NUT_GRASP_Z = NUT_HALF_H + 0.008  # jaw tips 2 mm above the nut's bottom
 POS_TOL, YAW_TOL = 0.02, 0.15
 SLOT_TOL = 0.025
+_SLOT3 = np.array([SLOT[0], SLOT[1], 0.0])
 
 
 class KitAssemblyEnv(AbbDeskEnv):
@@ -193,6 +196,16 @@ class KitAssemblyEnv(AbbDeskEnv):
             ]
         )
 
+    def _task_obs_into(self, out: np.ndarray) -> None:
+        d = self.data
+        yaw = self.target_yaw()
+        out[0:3] = d.xpos[self._tray]
+        out[3:7] = d.xquat[self._tray]
+        out[7:10] = d.xpos[self._nut]
+        out[10:14] = d.xquat[self._nut]
+        out[14:17] = d.mocap_pos[self._target_mocap]
+        out[17:19] = (math.sin(yaw), math.cos(yaw))
+
     def _task_extra_state(self) -> np.ndarray:
         return np.array([float(self._placed)])
 
@@ -201,7 +214,9 @@ class KitAssemblyEnv(AbbDeskEnv):
 
     # ---------------------------------------------------------------- stages
     def _tray_err(self) -> tuple[float, float]:
-        xy = float(np.linalg.norm(self.data.xpos[self._tray][:2] - self.target_pos()[:2]))
+        px, py, _ = self.data.xpos[self._tray].tolist()
+        tx, ty, _ = self.data.mocap_pos[self._target_mocap].tolist()
+        xy = math.hypot(px - tx, py - ty)
         return xy, abs(wrap_angle(self.tray_yaw() - self.target_yaw()))
 
     def _tray_in_place(self) -> bool:
@@ -209,17 +224,18 @@ class KitAssemblyEnv(AbbDeskEnv):
         return xy <= POS_TOL and yaw <= YAW_TOL and float(self.data.xpos[self._tray][2]) < 0.004
 
     def _slot_err(self) -> float:
-        slot = self.tray_point(np.array([SLOT[0], SLOT[1], 0.0]))
-        return float(np.linalg.norm(self.data.xpos[self._nut][:2] - slot[:2]))
+        sx, sy, _ = self.tray_point(_SLOT3).tolist()
+        nx, ny, _ = self.data.xpos[self._nut].tolist()
+        return math.hypot(nx - sx, ny - sy)
 
     def _nut_lift(self) -> float:
         return float(self.data.xpos[self._nut][2] - NUT_HALF_H)
 
     def _above_nut(self) -> bool:
-        tcp = self.data.site_xpos[self.arm.h.tcp]
-        nut = self.data.xpos[self._nut]
-        dz = tcp[2] - (nut[2] + NUT_HALF_H)
-        return float(np.linalg.norm(tcp[:2] - nut[:2])) <= 0.015 and 0.01 <= dz <= 0.08
+        tx, ty, tz = self.data.site_xpos[self.arm.h.tcp].tolist()
+        nx, ny, nz = self.data.xpos[self._nut].tolist()
+        dz = tz - (nz + NUT_HALF_H)
+        return math.hypot(tx - nx, ty - ny) <= 0.015 and 0.01 <= dz <= 0.08
 
     def _after_physics(self) -> None:
         if self.stage >= 4:

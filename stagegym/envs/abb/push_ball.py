@@ -123,6 +123,13 @@ class PushBallEnv(AbbDeskEnv):
     def _task_obs(self) -> np.ndarray:
         return np.concatenate([self.ball_pos(), self.ball_vel(), self.target_pos(), self._start])
 
+    def _task_obs_into(self, out: np.ndarray) -> None:
+        d, v = self.data, self._ball_dadr
+        out[0:3] = d.xpos[self._ball]
+        out[3:6] = d.qvel[v : v + 3]
+        out[6:9] = d.mocap_pos[self._target_mocap]
+        out[9:12] = self._start
+
     def _task_extra_state(self) -> np.ndarray:
         return self._start.copy()
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import mujoco
 import numpy as np
 
@@ -145,6 +147,15 @@ class TetrisEnv(AbbDeskEnv):
             ]
         )
 
+    def _task_obs_into(self, out: np.ndarray) -> None:
+        d, v = self.data, self._block_dadr
+        yaw = self.target_yaw()
+        out[0:3] = d.xpos[self._block]
+        out[3:7] = d.xquat[self._block]
+        out[7:10] = d.qvel[v : v + 3]
+        out[10:13] = d.mocap_pos[self._target_mocap]
+        out[13:15] = (math.sin(yaw), math.cos(yaw))
+
     def _task_extra_state(self) -> np.ndarray:
         return np.array([float(self._placed)])
 
@@ -156,7 +167,9 @@ class TetrisEnv(AbbDeskEnv):
         return float(self.data.xpos[self._block][2] - HALF)
 
     def _xy_err(self) -> float:
-        return float(np.linalg.norm(self.data.xpos[self._block][:2] - self.target_pos()[:2]))
+        bx, by, _ = self.data.xpos[self._block].tolist()
+        tx, ty, _ = self.data.mocap_pos[self._target_mocap].tolist()
+        return math.hypot(bx - tx, by - ty)
 
     def _after_physics(self) -> None:
         if self.stage >= 3:
@@ -190,13 +203,13 @@ class TetrisEnv(AbbDeskEnv):
 
     def _stage_progress(self, stage: int) -> float:
         if stage == 0:
-            return 1.0 - np.tanh(10.0 * np.linalg.norm(self.arm.tcp_pos() - self.stem_pos()))
+            return 1.0 - math.tanh(10.0 * math.dist(self.data.site_xpos[self.arm.h.tcp].tolist(), self.stem_pos().tolist()))
         held = self._grasped(self._block_geoms)
         if stage == 1:
             return float(held) * min(self._lift() / LIFT, 1.0)
         if stage == 2:
-            return float(held) * (1.0 - np.tanh(8.0 * self._xy_err()))
-        return 1.0 - np.tanh(10.0 * (self._xy_err() + abs(self._lift())))
+            return float(held) * (1.0 - math.tanh(8.0 * self._xy_err()))
+        return 1.0 - math.tanh(10.0 * (self._xy_err() + abs(self._lift())))
 
     class Expert(ScriptedExpert):
         """Scripted Tetris expert.
