@@ -54,12 +54,17 @@ def play(
     seed: int = typer.Option(0, min=0, help="Episode seed (a non-negative integer)."),
     video: Path | None = typer.Option(None, help="Write an MP4 of the presentation camera here."),
     size: int = typer.Option(256, help="Video frame size (pixels, square)."),
+    season: str | None = typer.Option(None, help="Season of the wheel-loader site: summer, autumn or winter (PileLoading)."),
 ) -> None:
     """Run one episode, print stage events as they happen, optionally record a video."""
     env_id = _check_env_id(env_id)
     if mistake is not None and not expert:
         raise typer.BadParameter("--mistake needs --expert.")
-    env = gym.make(env_id, render_mode="rgb_array" if video else None, render_width=size, render_height=size)
+    extra = {} if season is None else {"season": season}
+    try:
+        env = gym.make(env_id, render_mode="rgb_array" if video else None, render_width=size, render_height=size, **extra)
+    except (TypeError, ValueError) as exc:  # a season for an env without seasons, or an unknown season
+        raise typer.BadParameter(f"--season: {exc}" if season is not None else str(exc)) from None
     obs, info = env.reset(seed=seed)
     task = env.unwrapped.task
     try:

@@ -110,11 +110,12 @@ class PileLoadingEnv(LoaderEnv):
         self._toe = float(extra[-1])
 
     # ---------------------------------------------------------------- stages
-    def heap_ahead(self) -> float:
-        """Height of the heap just ahead of the cutting edge (0.2 m on, past the soil the bucket is cutting), m."""
+    def heap_ahead(self, distance: float = AHEAD) -> float:
+        """Height of the heap ``distance`` ahead of the cutting edge (default 0.2 m, past the soil the bucket is
+        cutting), m."""
         rot = self.data.xmat[self._bucket].reshape(3, 3)
         forward = rot[:2, 0] / max(float(np.hypot(*rot[:2, 0])), 1e-9)
-        return self.soil.surface_at(self.lip_pos()[:2] + AHEAD * forward)
+        return self.soil.surface_at(self.lip_pos()[:2] + distance * forward)
 
     def _lip_in_pile(self) -> bool:
         return self.lip_pos()[2] < 0.3 and self.heap_ahead() >= TOE_H
@@ -151,8 +152,8 @@ class Operator:
     bucket is curled and how much material is aimed for, so demonstrations are not all alike.
 
     Mistakes:
-        ``short``: brakes as the bucket reaches the pile's edge instead of crowding into it, then runs the scoop
-        motion (curl, lift) there (the right motions without the outcome: ``fill`` fails).
+        ``short``: drives up slowly and brakes as the bucket reaches the pile's edge instead of crowding into it,
+        then runs the scoop motion (curl, lift) there (the right motions without the outcome: ``fill`` fails).
         ``dump``: fills properly, then tips the bucket forward while lifting and loses the load (``lift`` fails).
     """
 
@@ -195,26 +196,28 @@ class Operator:
         fill = env.bucket_fill()
         target = self.aim * env.fill_target()
         if self.phase == "approach":
-            throttle = self.drive_throttle
+            throttle = self.drive_throttle if self.mistake != "short" else 0.4
             steer = self._steer_to(env.soil.centre)
             # carry the bucket a hand above the ground, lower it just before the pile
             near = float(np.hypot(*(env.lip_pos()[:2] - env.soil.centre))) - env._toe < 0.8
             boom = float(np.clip(((0.01 if near else 0.06) - env.joint("boom")) / 0.05, -1.0, 1.0))
             bucket = self._level(-0.03)
-            if env.heap_ahead() >= TOE_H:
+            if env.heap_ahead() >= TOE_H or (self.mistake == "short" and env.heap_ahead(AHEAD + 0.05) >= TOE_H):
                 self.phase, self.steps = "crowd", 0
         elif self.phase == "crowd":
             # push the level bucket into the pile until it is deep in (or stalls)
-            throttle = self.fill_throttle if self.mistake != "short" else -0.4  # ``short`` brakes at the edge
+            throttle = self.fill_throttle if self.mistake != "short" else -0.8  # ``short`` brakes at the edge
             steer = self._steer_to(env.soil.centre)
             bucket = self._level(-0.03)
             deep = env.soil.surface_at(env.lip_pos()[:2]) >= self.depth
             stalled = self.steps > 6 and abs(env.forward_speed()) < 0.05
-            if deep or stalled or self.steps > 30 or (self.mistake == "short" and self.steps >= 3):
+            if fill >= target:
+                self.phase, self.steps = "curl", 0
+            elif deep or stalled or self.steps > 30 or (self.mistake == "short" and self.steps >= 2):
                 self.phase, self.steps = "scoop", 0
         elif self.phase == "scoop":
             # keep crowding while curling the bucket and easing the boom up the face
-            throttle = -0.1 if self.mistake == "short" else self.fill_throttle
+            throttle = -0.3 if self.mistake == "short" else self.fill_throttle
             steer = self._steer_to(env.soil.centre)
             bucket = self.curl_rate
             boom = self.boom_rate

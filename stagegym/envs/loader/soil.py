@@ -37,7 +37,31 @@ import numpy as np
 
 GRAVITY = 9.81
 SINK = 0.05  #: the heightfield's zero level under the ground plane, m
-OVERFLOW_RADIUS = 3  #: cells: the kernel that puts material the bucket has no room for back on the heap
+OVERFLOW_RADIUS = 6  #: cells: the kernel that puts material the bucket has no room for back on the heap
+FULL_PENDING = 2  #: particle volumes of cut material waiting for room that make the bucket full
+FULL_RESISTANCE = 4.0  #: a full bucket pushes the face without taking material: that much more pressure
+CREEP_SPEED = 0.05  #: m/s: the advance over which the face's resistance builds up
+CLEARANCE = 0.04  #: m: the heap is cut this far below the bucket floor's underside
+FACE_BAND = 0.2  #: m: the face height is read over this band beyond the cut ahead of the edge
+
+
+@dataclass(frozen=True)
+class _Footprint:
+    """Where the bucket is over the heap in one soil update (cells of ``window`` = rows r0:r1, cols c0:c1)."""
+
+    window: tuple[int, int, int, int]
+    floor: np.ndarray  #: height of the floor's underside over each cell (>= 0)
+    under: np.ndarray  #: cells under the bucket
+    ahead: np.ndarray  #: cells just ahead of the cutting edge (cut with those under the bucket)
+    front: np.ndarray  #: the uncut face beyond them
+    pos: np.ndarray
+    rot: np.ndarray
+
+    def under_mask(self, shape: tuple[int, ...]) -> np.ndarray:
+        mask = np.zeros(shape, dtype=bool)
+        r0, r1, c0, c1 = self.window
+        mask[r0:r1, c0:c1] = self.under
+        return mask
 
 
 @dataclass(frozen=True)
@@ -267,15 +291,23 @@ class Soil:
 
     # ---------------------------------------------------------------- update
     def update(self) -> None:
-        """One soil update: merge resting particles, relax the heap, then cut under the bucket and spawn.
+        """One soil update: merge resting particles, relax the heap, cut under and ahead of the bucket, spawn.
 
-        The cut comes last so that nothing the heap's slumping moved under the bucket is ever written into the
-        collision field there (a cell rising into the bucket floor would launch the machine): it is cut, and so
-        flows into the bucket, as material does.
+        The bucket is a wall to the heap: slumping material never flows into the cells under it, and whatever is
+        under its floor and just ahead of its edge is cut (a cell rising into the floor, or the steep slope of an
+        uncut face at its edge, would kick the machine with the energy stored in the contact). The face resists
+        with its passive pressure, FULL_RESISTANCE times more on a full bucket (cut volume still waiting for
+        room: the face is pushed without material entering), so a full bucket stalls; what it cuts meanwhile
+        goes back on the heap ahead of it.
         """
+        foot = self._footprint()
         changed = self._merge()
-        changed |= self._relax()
-        changed |= self._cut()
+        changed |= self._relax(blocked=None if foot is None else foot.under_mask(self.heights.shape))
+        self.data.xfrc_applied[self.bucket_id, :3] = 0.0
+        if foot is not None:
+            full = self.pending >= FULL_PENDING * self.particle_volume
+            self._resist(foot, full)
+            changed |= self._cut(foot)
         changed |= self._spawn()
         if changed:
             self._write_heights()
@@ -284,16 +316,19 @@ class Soil:
         d = self.data
         return d.xpos[self.bucket_id].copy(), d.xmat[self.bucket_id].reshape(3, 3).copy()
 
-    def _cut(self) -> bool:
+    def _footprint(self) -> _Footprint | None:
+        """The cells under the bucket (one cell beyond its plates all round) and just ahead of its cutting edge,
+        with the height of its floor's underside over each; None when the bucket is far from level."""
         b, g = self.bucket, self.grid
         pos, rot = self._bucket_frame()
-        self.data.xfrc_applied[self.bucket_id, :3] = 0.0
         normal = rot[:, 2]
-        if normal[2] < 0.3:  # bucket far from level (dumping or fully curled): it does not cut
-            return False
-        # the window of cells the bucket footprint can cover
-        wide = b.half_width + 0.03 + max(self.dx, self.dy)
-        corners = np.array([[x, y, b.bottom_z] for x in (-max(self.dx, self.dy), b.length + g.lookahead) for y in (-wide, wide)])
+        if normal[2] < 0.3:  # dumping or fully curled: the floor faces away from the heap
+            return None
+        # one cell beyond the plates all round: the field between a cut and an uncut sample is a slope a
+        # cell wide, which the floor's edges and the side plates would otherwise plough into
+        margin = max(self.dx, self.dy)
+        wide = b.half_width + 0.03 + margin
+        corners = np.array([[x, y, b.bottom_z] for x in (-margin, b.length + g.lookahead + FACE_BAND) for y in (-wide, wide)])
         world = pos + corners @ rot.T
         lo, hi = world[:, :2].min(axis=0), world[:, :2].max(axis=0)
         c0 = max(int(math.floor((lo[0] - self.centre[0] + g.half_x) / self.dx)), 0)
@@ -301,38 +336,50 @@ class Soil:
         r0 = max(int(math.floor((lo[1] - self.centre[1] + g.half_y) / self.dy)), 0)
         r1 = min(int(math.ceil((hi[1] - self.centre[1] + g.half_y) / self.dy)), g.cells - 1)
         if c0 > c1 or r0 > r1:
-            return False
+            return None
         xs = self.centre[0] - g.half_x + self.dx * np.arange(c0, c1 + 1)
         ys = self.centre[1] - g.half_y + self.dy * np.arange(r0, r1 + 1)
         gx, gy = np.meshgrid(xs, ys)
         origin = pos + rot @ np.array([0.0, 0.0, b.bottom_z])
         plane = origin[2] - (normal[0] * (gx - origin[0]) + normal[1] * (gy - origin[1])) / normal[2]
         rel = np.stack([gx - pos[0], gy - pos[1], plane - pos[2]], axis=-1) @ rot
-        # one cell beyond the plates all round: the field between a cut and an uncut sample is a slope a
-        # cell wide, which the floor's edges and the side plates would otherwise plough into
-        margin = max(self.dx, self.dy)
-        inside = (
-            (rel[..., 0] >= -margin)
-            & (rel[..., 0] <= b.length + g.lookahead)
-            & (np.abs(rel[..., 1]) <= b.half_width + 0.03 + margin)
-        )
-        window = self.heights[r0 : r1 + 1, c0 : c1 + 1]
-        floor = np.maximum(plane, 0.0)
-        excess = np.where(inside, np.maximum(window - floor, 0.0), 0.0)
-        # the face ahead of the cutting edge resists the bucket's advance
-        face = float(excess[inside & (rel[..., 0] >= b.length - 0.02)].max(initial=0.0))
-        if face > 0.02:
-            vel = np.zeros(6)
-            mujoco.mj_objectVelocity(self.model, self.data, mujoco.mjtObj.mjOBJ_BODY, self.bucket_id, vel, 0)
-            v = vel[3:5]
-            speed = float(np.hypot(*v))
-            forward = rot[:2, 0] / max(float(np.hypot(*rot[:2, 0])), 1e-9)
-            if speed > 0.01 and float(v @ forward) > 0.0:
-                m = self.material
-                force = 0.5 * m.passive_k * m.density * GRAVITY * min(face, 1.0) ** 2 * 2 * b.half_width
-                self.data.xfrc_applied[self.bucket_id, :2] = -force * v / speed
-        # Everything under the bucket is cut, always (a cell left or slumped under the floor would push the
-        # bucket up with a stored-energy kick); what finds no room in the bucket goes back ahead of it (_spawn).
+        across = np.abs(rel[..., 1]) <= wide
+        under = across & (rel[..., 0] >= -margin) & (rel[..., 0] <= b.length)
+        ahead = across & (rel[..., 0] > b.length) & (rel[..., 0] <= b.length + g.lookahead)
+        front = across & (rel[..., 0] > b.length + g.lookahead) & (rel[..., 0] <= b.length + g.lookahead + FACE_BAND)
+        # cut CLEARANCE below the floor: the bucket sinking a little as the machine pitches must not press into
+        # the field (the floor's underside is cut, not touched)
+        return _Footprint((r0, r1 + 1, c0, c1 + 1), np.maximum(plane - CLEARANCE, 0.0), under, ahead, front, pos, rot)
+
+    def _resist(self, foot: _Footprint, full: bool) -> None:
+        """Passive earth pressure of the face ahead of the cutting edge on an advancing bucket."""
+        b = self.bucket
+        r0, r1, c0, c1 = foot.window
+        excess = np.where(foot.front, np.maximum(self.heights[r0:r1, c0:c1] - foot.floor, 0.0), 0.0)
+        face = float(excess.max(initial=0.0))
+        if face <= 0.02:
+            return
+        vel = np.zeros(6)
+        mujoco.mj_objectVelocity(self.model, self.data, mujoco.mjtObj.mjOBJ_BODY, self.bucket_id, vel, 0)
+        v = vel[3:5]
+        speed = float(np.hypot(*v))
+        forward = foot.rot[:2, 0] / max(float(np.hypot(*foot.rot[:2, 0])), 1e-9)
+        advance = float(v @ forward)
+        if speed > 1e-6 and advance > 0.0:
+            m = self.material
+            k = m.passive_k * (FULL_RESISTANCE if full else 1.0)
+            force = 0.5 * k * m.density * GRAVITY * min(face, 1.0) ** 2 * 2 * b.half_width
+            # a reaction, not a push: it fades in with the advance (a bucket at rest feels none, so it can
+            # never drive the machine back) and a pressure stronger than the traction leaves a slow creep
+            force *= math.tanh(advance / CREEP_SPEED)
+            self.data.xfrc_applied[self.bucket_id, :2] = -force * v / speed
+
+    def _cut(self, foot: _Footprint) -> bool:
+        """Lower the heap under the floor and just ahead of the cutting edge to the floor's underside (less
+        CLEARANCE); the volume is pending until it is spawned as particles."""
+        r0, r1, c0, c1 = foot.window
+        window = self.heights[r0:r1, c0:c1]
+        excess = np.where(foot.under | foot.ahead, np.maximum(window - foot.floor, 0.0), 0.0)
         volume = float(excess.sum() * self.cell_area)
         if volume <= 0.0:
             return False
@@ -376,12 +423,12 @@ class Soil:
         self.pending -= n * self.particle_volume
         if n:
             self._apply_flags()
-        if self.pending >= self.particle_volume:
-            # no room: what the bucket cannot take stays on the heap in front of the cutting edge
-            # (far enough ahead that the kernel stays clear of the cut footprint)
+        extra = self.pending - FULL_PENDING * self.particle_volume
+        if extra > 1e-12:
+            # no room: what the bucket cannot take goes back on the heap in front of the cutting edge (far enough
+            # ahead that the kernel stays clear of the cut footprint); the bucket stays full and stops cutting
             ahead = self.bucket.length + self.grid.lookahead + (OVERFLOW_RADIUS + 1) * max(self.dx, self.dy)
             lip = pos + rot @ np.array([ahead, 0.0, 0.0])
-            extra = self.pending - (self.pending % self.particle_volume)
             self._deposit(lip[:2], extra, radius=OVERFLOW_RADIUS)
             self.pending -= extra
             return True
@@ -427,20 +474,28 @@ class Soil:
         w /= w.sum()
         self.heights[r - radius : r + radius + 1, c - radius : c + radius + 1] += w * (volume / self.cell_area)
 
-    def _relax(self, iterations: int = 2) -> bool:
-        """Angle-of-repose cellular automaton: each pass moves a quarter of every over-steep step downhill."""
+    def _relax(self, blocked: np.ndarray | None = None, max_passes: int = 8, tolerance: float = 0.02) -> bool:
+        """Angle-of-repose cellular automaton: each pass moves a quarter of every over-steep step downhill
+        (a quarter: a cell has four neighbours), until no step is more than ``tolerance`` over the repose slope.
+        Nothing flows into a ``blocked`` cell (the bucket holds the heap back there)."""
         h = self.heights
         changed = False
         slope_x = math.tan(math.radians(self.material.repose_deg)) * self.dx
         slope_y = math.tan(math.radians(self.material.repose_deg)) * self.dy
-        for _ in range(iterations):
+        for _ in range(max_passes):
+            steep = False
             for axis, limit in ((1, slope_x), (0, slope_y)):
                 diff = np.diff(h, axis=axis)  # h[i+1] - h[i]
                 over = np.abs(diff) - limit
                 mask = over > 1e-6
                 if not mask.any():
                     continue
+                steep |= bool((over > tolerance).any())
                 flow = np.where(mask, 0.25 * over * np.sign(diff), 0.0)  # > 0: from i+1 to i
+                if blocked is not None:
+                    lower = blocked[:, :-1] if axis == 1 else blocked[:-1, :]
+                    upper = blocked[:, 1:] if axis == 1 else blocked[1:, :]
+                    flow = np.where((flow > 0) & lower | (flow < 0) & upper, 0.0, flow)
                 if axis == 1:
                     h[:, :-1] += flow
                     h[:, 1:] -= flow
@@ -448,4 +503,6 @@ class Soil:
                     h[:-1, :] += flow
                     h[1:, :] -= flow
                 changed = True
+            if not steep:
+                break
         return changed
