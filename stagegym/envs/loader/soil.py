@@ -123,6 +123,8 @@ class Soil:
         self.rest = np.zeros(p, dtype=np.int64)
         self.pending = 0.0  #: cut volume not yet spawned, m^3
         self.spilled_volume = 0.0
+        #: cells changed since the heap last came to rest (rows r0:r1, cols c0:c1), or None
+        self._dirty: tuple[int, int, int, int] | None = None
         #: bumped whenever the heights change, so renderers know to upload the field
         self.version = 0
         self._spots = self._spawn_lattice()
@@ -185,6 +187,7 @@ class Soil:
         self.rest[:] = 0
         self.pending = 0.0
         self.spilled_volume = 0.0
+        self._dirty = (0, self.grid.cells, 0, self.grid.cells)
         d = self.data
         for i in range(self.grid.particles):
             d.qpos[self.qadr[i] : self.qadr[i] + 7] = [*self._park_pos(i), 1.0, 0.0, 0.0, 0.0]
@@ -216,7 +219,7 @@ class Soil:
 
     # ---------------------------------------------------------------- state
     def state_size(self) -> int:
-        return self.grid.cells**2 + 3 * self.grid.particles + 4
+        return self.grid.cells**2 + 3 * self.grid.particles + 8
 
     def state(self) -> np.ndarray:
         return np.concatenate(
@@ -226,6 +229,7 @@ class Soil:
                 self.carried.astype(np.float64),
                 self.rest.astype(np.float64),
                 [self.pending, self.spilled_volume, *self.centre],
+                self._dirty if self._dirty is not None else (-1, -1, -1, -1),
             ]
         )
 
@@ -238,6 +242,8 @@ class Soil:
         self.rest = np.rint(state[c + 2 * p : c + 3 * p]).astype(np.int64)
         self.pending, self.spilled_volume = float(state[c + 3 * p]), float(state[c + 3 * p + 1])
         self.centre = np.array(state[c + 3 * p + 2 : c + 3 * p + 4], dtype=np.float64)
+        dirty = [int(round(v)) for v in state[c + 3 * p + 4 : c + 3 * p + 8]]
+        self._dirty = None if dirty[0] < 0 else (dirty[0], dirty[1], dirty[2], dirty[3])
         self.model.geom_pos[self.geom_id, :2] = self.centre
         self._apply_flags()
         self._write_heights()
@@ -385,6 +391,7 @@ class Soil:
             return False
         window -= excess
         self.pending += volume
+        self._mark(r0, r1, c0, c1)
         return True
 
     def _spawn_lattice(self) -> np.ndarray:
@@ -473,15 +480,36 @@ class Soil:
         w = np.maximum(0.0, 1.0 - dist / (radius + 1))
         w /= w.sum()
         self.heights[r - radius : r + radius + 1, c - radius : c + radius + 1] += w * (volume / self.cell_area)
+        self._mark(r - radius, r + radius + 1, c - radius, c + radius + 1)
+
+    def _mark(self, r0: int, r1: int, c0: int, c1: int) -> None:
+        """Cells [r0:r1, c0:c1] changed: the next relaxation looks at them (and as far as material can flow)."""
+        if self._dirty is None:
+            self._dirty = (r0, r1, c0, c1)
+        else:
+            a = self._dirty
+            self._dirty = (min(a[0], r0), max(a[1], r1), min(a[2], c0), max(a[3], c1))
 
     def _relax(self, blocked: np.ndarray | None = None, max_passes: int = 8, tolerance: float = 0.02) -> bool:
         """Angle-of-repose cellular automaton: each pass moves a quarter of every over-steep step downhill
         (a quarter: a cell has four neighbours), until no step is more than ``tolerance`` over the repose slope.
-        Nothing flows into a ``blocked`` cell (the bucket holds the heap back there)."""
-        h = self.heights
-        changed = False
+        Nothing flows into a ``blocked`` cell (the bucket holds the heap back there).
+
+        Only the cells changed since the heap last came to rest, and as far around them as material can flow
+        in ``max_passes`` passes, are looked at: the rest of the heap is at rest and stays so.
+        """
+        if self._dirty is None:
+            return False
+        n = self.grid.cells
+        r0, r1, c0, c1 = self._dirty
+        r0, c0 = max(r0 - max_passes, 0), max(c0 - max_passes, 0)
+        r1, c1 = min(r1 + max_passes, n), min(c1 + max_passes, n)
+        h = self.heights[r0:r1, c0:c1]  # a view: transfers inside it conserve the volume
+        held = None if blocked is None else blocked[r0:r1, c0:c1]
+        before = h.copy()
         slope_x = math.tan(math.radians(self.material.repose_deg)) * self.dx
         slope_y = math.tan(math.radians(self.material.repose_deg)) * self.dy
+        steep = False
         for _ in range(max_passes):
             steep = False
             for axis, limit in ((1, slope_x), (0, slope_y)):
@@ -490,19 +518,24 @@ class Soil:
                 mask = over > 1e-6
                 if not mask.any():
                     continue
-                steep |= bool((over > tolerance).any())
                 flow = np.where(mask, 0.25 * over * np.sign(diff), 0.0)  # > 0: from i+1 to i
-                if blocked is not None:
-                    lower = blocked[:, :-1] if axis == 1 else blocked[:-1, :]
-                    upper = blocked[:, 1:] if axis == 1 else blocked[1:, :]
+                if held is not None:
+                    lower = held[:, :-1] if axis == 1 else held[:-1, :]
+                    upper = held[:, 1:] if axis == 1 else held[1:, :]
                     flow = np.where((flow > 0) & lower | (flow < 0) & upper, 0.0, flow)
+                steep |= bool((np.abs(flow) > 0.25 * tolerance).any())
                 if axis == 1:
                     h[:, :-1] += flow
                     h[:, 1:] -= flow
                 else:
                     h[:-1, :] += flow
                     h[1:, :] -= flow
-                changed = True
             if not steep:
                 break
-        return changed
+        moved = np.abs(h - before) > 1e-12
+        if steep and moved.any():
+            rows, cols = np.flatnonzero(moved.any(axis=1)), np.flatnonzero(moved.any(axis=0))
+            self._dirty = (r0 + int(rows[0]), r0 + int(rows[-1]) + 1, c0 + int(cols[0]), c0 + int(cols[-1]) + 1)
+        else:
+            self._dirty = None
+        return bool(moved.any())
