@@ -28,8 +28,12 @@ class Shards:
     of batched hooks per slice, and the threads that run them.
 
     Two ways to run a step (:meth:`step`): ``pipelined`` (state observations): the calling thread runs
-    every shard's Python and hands its physics to a :class:`PhysicsPool` worker (``2 x threads``
-    shards, so the Python of one overlaps the physics of others); otherwise (pixel observations, where
+    every shard's Python and the physics goes to :class:`PhysicsPool` workers. Without ``overlap`` (the
+    default): ``threads`` shards; once every control is written, shards 1.. step on the workers and shard
+    0 on the calling thread, then the Python of all shards runs. With ``overlap``: ``2 x threads`` shards,
+    each handed to a worker as soon as its controls are written, so the Python of one runs beside the
+    physics of others; it hands the GIL back and forth more often, which on a loaded 2-core machine
+    cost more than the overlap gained (measured). Otherwise (pixel observations, where
     rendering dominates) each shard is owned by one :class:`ShardPool` thread that runs its Python,
     physics and rendering (GL contexts stay on the thread that made them).
     """
@@ -39,16 +43,17 @@ class Shards:
     hooks: list  # list[BatchedHooks]
     pool: ShardPool | None
     workers: PhysicsPool | None
+    overlap: bool = True
 
     @classmethod
-    def build(cls, envs: Sequence[StageEnv], num_threads: int | None, *, pipelined: bool = True) -> Shards:
+    def build(cls, envs: Sequence[StageEnv], num_threads: int | None, *, pipelined: bool = True, overlap: bool = True) -> Shards:
         from stagegym.envs.vector import BatchedHooks
 
         threads = (os.cpu_count() or 1) if num_threads is None or num_threads == 0 else int(num_threads)
         if threads < 1:
             raise ValueError(f"num_threads must be >= 1 (or 0/None for all CPUs); got {num_threads!r}.")
         n = len(envs)
-        n_shards = max(1, min(2 * threads if pipelined else threads, n))
+        n_shards = max(1, min(2 * threads if pipelined and overlap else threads, n))
         bounds = np.linspace(0, n, n_shards + 1).round().astype(int)
         slices = [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]
         if type(envs[0])._simulate is StageEnv._simulate:
@@ -60,18 +65,27 @@ class Shards:
         hooks = [hooks_cls(list(envs[s])) for s in slices]
         for h, p in zip(hooks, physics):
             h.bind(p)
-        if pipelined:
-            return cls(slices, physics, hooks, None, PhysicsPool(min(threads, n_shards)))
+        if pipelined and overlap:
+            return cls(slices, physics, hooks, None, PhysicsPool(min(threads, n_shards)), True)
+        if pipelined:  # the caller steps shard 0 itself: threads - 1 workers (none for one thread)
+            return cls(slices, physics, hooks, None, PhysicsPool(n_shards - 1) if n_shards > 1 else None, False)
         return cls(slices, physics, hooks, ShardPool(n_shards), None)
 
     @property
     def threads(self) -> int:
         """Threads that run physics at once."""
-        return self.workers.threads if self.workers is not None else self.pool.num_shards
+        if self.pool is not None:
+            return self.pool.num_shards
+        if self.overlap:
+            return self.workers.threads
+        return len(self.slices)
 
     @property
     def threads_alive(self) -> int:
-        return self.workers.threads_alive if self.workers is not None else self.pool.threads_alive
+        """Threads this object started that still run (the caller's own is not counted)."""
+        if self.pool is not None:
+            return self.pool.threads_alive
+        return self.workers.threads_alive if self.workers is not None else 0
 
     def each(self, fn: Callable[[int], Any]) -> list[Any]:
         """``fn(k)`` for every shard: on the shard's own thread, or (pipelined) here, one after another."""
@@ -97,9 +111,16 @@ class Shards:
             return
         pending: list[tuple[int, np.ndarray, Any]] = []
         try:
-            for k in range(len(self.slices)):
-                ids = pre(k)
-                pending.append((k, ids, self.workers.submit(physics, k, ids) if len(ids) else None))
+            if self.overlap:  # each shard's physics starts as soon as its controls are written
+                for k in range(len(self.slices)):
+                    ids = pre(k)
+                    pending.append((k, ids, self.workers.submit(physics, k, ids) if len(ids) else None))
+            else:  # all controls first, then every shard's physics at once, shard 0's on this thread
+                ready = [(k, pre(k)) for k in range(len(self.slices))]
+                pending = [(k, ids, self.workers.submit(physics, k, ids) if len(ids) else None) for k, ids in ready[1:]]
+                if len(ready[0][1]):
+                    physics(*ready[0])
+                pending.insert(0, (*ready[0], None))
         finally:
             for _, _, future in pending:  # never leave a shard stepping behind an error
                 if future is not None:
@@ -142,7 +163,7 @@ class BatchedSim:
         kwargs = {"render_mode": None, **overrides}
         self.envs: list[StageEnv] = [env.copy(**kwargs) for _ in range(count)]
         self.frame_skip = self.envs[0].frame_skip
-        self._shards = Shards.build(self.envs, num_threads, pipelined=True)
+        self._shards = Shards.build(self.envs, num_threads, pipelined=True, overlap=False)
         self.num_threads = self._shards.threads
         self.closed = False
 

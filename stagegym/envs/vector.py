@@ -80,8 +80,10 @@ class StageVectorEnv(VectorEnv):
     Arguments: ``env_class`` (a :class:`StageEnv` subclass) or the id it is registered under, ``num_envs``,
     ``max_episode_steps`` (default: the task's, as ``gym.make`` applies it), ``autoreset_mode``
     (``AutoresetMode.NEXT_STEP``, the Gymnasium default, or ``SAME_STEP``: the final observation and info
-    in ``info["final_obs"]`` / ``info["final_info"]``), ``num_threads`` (shards; default: the CPU count,
-    at most ``num_envs``) and the env's own kwargs (``obs_mode``, ``width``, ``reward_type``, ...).
+    in ``info["final_obs"]`` / ``info["final_info"]``), ``num_threads`` (physics threads; default: the
+    CPU count, at most ``num_envs``), ``overlap`` (state obs; default False: all controls, then the physics of
+    all shards at once, one on this thread; True: each shard's physics starts as soon as its controls are
+    written, beside this thread's Python for the next shard; see ``stagegym.envs.batched_sim.Shards``) and the env's own kwargs (``obs_mode``, ``width``, ``reward_type``, ...).
 
     ``reset(seed=s)`` seeds env i with ``s + i`` (or a list, one per env), as ``SyncVectorEnv`` does;
     ``options={"reset_mask": mask}`` resets only some. ``info`` holds the single env's ground-truth keys
@@ -97,6 +99,7 @@ class StageVectorEnv(VectorEnv):
         max_episode_steps: int | None = None,
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
         num_threads: int | None = None,
+        overlap: bool = False,
         **env_kwargs: Any,
     ) -> None:
         if isinstance(env_class, str):
@@ -124,7 +127,7 @@ class StageVectorEnv(VectorEnv):
 
         # state observations: pipelined (Python here, physics on worker threads); pixels: each shard on
         # its own thread, rendering included (see Shards)
-        sh = Shards.build(self.envs, num_threads, pipelined=first.obs_mode == "state")
+        sh = Shards.build(self.envs, num_threads, pipelined=first.obs_mode == "state", overlap=bool(overlap))
         self._sh = sh
         self._slices, self._shards, self._hooks = sh.slices, sh.physics, sh.hooks
         self.num_threads = sh.threads

@@ -25,6 +25,8 @@ def make_pair(env_id: str, n: int, *, mode: AutoresetMode = AutoresetMode.NEXT_S
     """The batched env and Gymnasium's SyncVectorEnv over ``gym.make`` envs, same kwargs."""
     batched = gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point", autoreset_mode=mode, **kwargs)
     steps = kwargs.pop("max_episode_steps", None)
+    kwargs.pop("num_threads", None)
+    kwargs.pop("overlap", None)
     ref = SyncVectorEnv([lambda: gym.make(env_id, max_episode_steps=steps, **kwargs) for _ in range(n)], autoreset_mode=mode)
     return batched, ref
 
@@ -92,6 +94,18 @@ def test_exact_against_single_envs_through_resets(env_id):
         rng = np.random.default_rng(1)
         counts = run_side_by_side(batched, ref, lambda t, obs: rng.uniform(-1, 1, batched.action_space.shape).astype(np.float32), 60, seed=5)
         assert counts["done"] >= 6
+    finally:
+        batched.close()
+        ref.close()
+
+
+@pytest.mark.parametrize(("num_threads", "overlap"), [(1, False), (3, False), (2, True)])
+def test_exact_in_every_stepping_mode(num_threads, overlap):
+    batched, ref = make_pair("stagegym/Tetris-v0", 5, max_episode_steps=15, num_threads=num_threads, overlap=overlap)
+    try:
+        rng = np.random.default_rng(7)
+        counts = run_side_by_side(batched, ref, lambda t, obs: rng.uniform(-1, 1, (5, 5)).astype(np.float32), 35, seed=1)
+        assert counts["done"] >= 10
     finally:
         batched.close()
         ref.close()
@@ -311,10 +325,10 @@ def test_close_frees_the_threads(obs_mode):
     inner = venv.unwrapped
     venv.reset(seed=0)
     venv.step(np.zeros((4, 5), np.float32))
-    # state: the caller runs the Python, up to 3 workers (started as needed) the physics;
-    # pixels: the caller runs shard 0, 2 threads the others
+    # state: the caller runs the Python and shard 0's physics, up to 2 workers (started as needed) the
+    # others'; pixels: the caller runs shard 0, 2 threads the others
     assert inner.num_threads == 3
-    assert 1 <= inner.threads_alive <= 3 if obs_mode == "state" else inner.threads_alive == 2
+    assert 1 <= inner.threads_alive <= 2 if obs_mode == "state" else inner.threads_alive == 2
     venv.close()
     assert inner.threads_alive == 0 and inner.closed
     assert threading.active_count() <= before
