@@ -305,6 +305,7 @@ def test_a_diverging_env_truncates_alone():
         k = venv._shard_of(1)
         j = 1 - venv._slices[k].start
         venv._shards[k].batch.qvel[j] = 1e30
+        venv.envs[1].data.qvel[:] = 1e30  # where the per-env hooks copy the physics from
         obs, reward, terminated, truncated, info = batched.step(zero)
         assert truncated.tolist() == [False, True, False] and info["sim_unstable"].tolist() == [False, True, False]
         assert np.isfinite(obs).all() and obs in batched.observation_space

@@ -22,6 +22,11 @@ import numpy as np
 from stagegym.envs.abb.robot import FINGER_TRAVEL, _index
 from stagegym.envs.vector import BatchedHooks
 
+#: shards of fewer envs run the per-env hooks: below about 4 envs the array calls cost more than they save
+#: (microseconds per env, Push a Ball: vectorised controller 37 / 28 / 20 / 18 at 1 / 2 / 4 / 16 envs,
+#: per-env 20-24; observation 18 / 10 / 7 / 4 against 6-8)
+VECTOR_FROM = 4
+
 if TYPE_CHECKING:
     from stagegym.envs.abb.base import AbbDeskEnv
     from stagegym.sim.batched import PhysicsShard
@@ -45,6 +50,8 @@ class AbbBatchedHooks(BatchedHooks):
         self._joint_step, self._jaw_step = arm.joint_step, arm.jaw_step
         self._ws_low, self._ws_high = arm.workspace_low, arm.workspace_high
 
+    _per_env = False
+
     def bind(self, shard: PhysicsShard) -> None:
         super().bind(shard)
         b = shard.batch
@@ -52,6 +59,10 @@ class AbbBatchedHooks(BatchedHooks):
         self._site_xpos, self._site_xmat = b.bind("site_xpos"), b.bind("site_xmat")
 
     def apply_actions(self, ids: np.ndarray, actions: np.ndarray) -> None:
+        self._per_env = len(ids) < VECTOR_FROM
+        if self._per_env:  # a few envs: the array calls cost more than the per-env float code (measured)
+            super().apply_actions(ids, actions)
+            return
         envs = self.envs
         q = self._qpos[ids, self._qs]
         if self.control == "ee":
@@ -80,9 +91,14 @@ class AbbBatchedHooks(BatchedHooks):
         ctrl[ids, self._grip] = np.minimum(np.maximum(jaw, prev - self._jaw_step), prev + self._jaw_step)
 
     def push(self, ids: np.ndarray) -> None:
-        """Nothing to copy: :meth:`apply_actions` wrote the controls into the shard's rows."""
+        """Nothing to copy when :meth:`apply_actions` wrote the controls into the shard's rows."""
+        if self._per_env:
+            super().push(ids)
 
     def state_obs(self, ids: np.ndarray, out: np.ndarray) -> None:
+        if len(ids) < VECTOR_FROM:
+            super().state_obs(ids, out)
+            return
         envs = self.envs
         n = len(ids)
         buf = np.empty((n, out.shape[1]), dtype=np.float64)
