@@ -4,9 +4,13 @@
 (every stagegym id registers it as its ``vector_entry_point``). Why not Gymnasium's ``AsyncVectorEnv``:
 one control step of an ABB task is ~0.7 ms, and the pipe round trip plus pickling per step eats a core;
 on 2 cores ``AsyncVectorEnv`` is slower than one env. Here the N envs live in one process, split in
-``num_threads`` shards; each shard's physics is one persistent ``mujoco.batch.Batch`` that releases the
-GIL, and shard k > 0 runs on a persistent thread of its own, so one shard's Python overlaps the others'
-physics.
+``num_threads`` shards; each shard's physics is one persistent ``mujoco.batch.Batch`` (one ``MjData`` per
+env) whose ``step`` holds no GIL, run on persistent threads (shard 0 on the calling thread), while the
+controller, stage checks and observations run here, array operations where a family provides them.
+Pixel envs give each shard a thread of its own for its Python, physics and rendering (GL contexts stay on
+the thread that made them). Why ``mujoco.batch`` rather than ``mujoco.rollout``: a rollout returns only
+``mjSTATE_FULLPHYSICS`` rows, so the solver's warm start would be lost between control steps and the
+envs would drift from single envs; a persistent batch saves the whole ``mjSTATE_INTEGRATION`` row.
 
 Exactness: env i of a StageVectorEnv gives bit for bit what ``gym.make(id)`` gives with the same seeds
 and actions (observations, rewards, terminated/truncated, infos, through resets; tests check it). The
