@@ -89,22 +89,25 @@ def test_make_vec_gives_the_batched_env(env_id):
 @pytest.mark.parametrize("env_id", ENV_IDS)
 def test_exact_against_single_envs_through_resets(env_id):
     # short episodes: several truncations and autoresets within the run
-    batched, ref = make_pair(env_id, 3, max_episode_steps=25)
+    # one shard of 4: the ABB family's array hooks (shards below 4 envs run the per-env ones)
+    batched, ref = make_pair(env_id, 4, max_episode_steps=25, num_threads=1)
     try:
         rng = np.random.default_rng(1)
         counts = run_side_by_side(batched, ref, lambda t, obs: rng.uniform(-1, 1, batched.action_space.shape).astype(np.float32), 60, seed=5)
-        assert counts["done"] >= 6
+        assert counts["done"] >= 8
     finally:
         batched.close()
         ref.close()
 
 
-@pytest.mark.parametrize(("num_threads", "overlap"), [(1, False), (3, False), (2, True)])
-def test_exact_in_every_stepping_mode(num_threads, overlap):
-    batched, ref = make_pair("stagegym/Tetris-v0", 5, max_episode_steps=15, num_threads=num_threads, overlap=overlap)
+@pytest.mark.parametrize(("num_threads", "overlap", "control"), [(1, False, "joint"), (2, False, "ee"), (3, False, "ee"), (2, True, "ee")])
+def test_exact_in_every_stepping_mode(num_threads, overlap, control):
+    # 9 envs: shards of 9, 4-5 (array hooks), 3 (per-env hooks), 2-3 (per-env, overlapped)
+    batched, ref = make_pair("stagegym/Tetris-v0", 9, max_episode_steps=15, num_threads=num_threads, overlap=overlap, control=control)
     try:
         rng = np.random.default_rng(7)
-        counts = run_side_by_side(batched, ref, lambda t, obs: rng.uniform(-1, 1, (5, 5)).astype(np.float32), 35, seed=1)
+        shape = batched.action_space.shape
+        counts = run_side_by_side(batched, ref, lambda t, obs: rng.uniform(-1, 1, shape).astype(np.float32), 35, seed=1)
         assert counts["done"] >= 10
     finally:
         batched.close()
@@ -114,7 +117,7 @@ def test_exact_in_every_stepping_mode(num_threads, overlap):
 @pytest.mark.parametrize("env_id", ABB_IDS)
 def test_exact_with_experts_completing_stages(env_id):
     # the experts complete stages and whole tasks (termination, then an autoreset) in env 0 and 1
-    batched, ref = make_pair(env_id, 3, reward_type="dense")
+    batched, ref = make_pair(env_id, 4, reward_type="dense", num_threads=1)
     try:
         counts = run_side_by_side(batched, ref, Experts(ref, [0, 1], seed=0), 240 if "Kit" not in env_id else 320, seed=11)
         assert counts["stages"] >= 4 and counts["done"] >= 1
