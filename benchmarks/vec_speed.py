@@ -13,7 +13,7 @@ ratio to a figure of the same run, with the core count and the ``uptime`` load a
 * ``cem``: CEM-sim candidate steps/s (``CEMPlanner.plan`` on Push a Ball, default population 32) with
   ``CEMConfig.threads=2`` against ``threads=1`` (goal >= 1.7).
 
-The goals (issue 13) assume 2 free cores: with other work on the machine (load average above ~1.5 on 2
+Each figure is the best of ``--rounds`` runs (default 2). The goals (issue 13) assume 2 free cores: with other work on the machine (load average above ~1.5 on 2
 cores) the scaling figures say more about the neighbours than about the code; every row carries the load.
 Nothing here asserts a time.
 
@@ -113,6 +113,7 @@ def main() -> None:
     ap.add_argument("--pixel-steps", type=int, default=400, help="env steps per pixel figure")
     ap.add_argument("--n", default="2,4,8,16", help="numbers of envs")
     ap.add_argument("--plans", type=int, default=4, help="CEM planning steps per figure")
+    ap.add_argument("--rounds", type=int, default=2, help="runs per figure; the best is kept")
     ap.add_argument("--out", type=Path, default=HERE / "vec_speed.csv")
     args = ap.parse_args()
     from stable_baselines3.common.env_util import make_vec_env
@@ -135,8 +136,9 @@ def main() -> None:
               f"[{cores} cores, load {row['loadavg_1min']}]", flush=True)  # fmt: skip
 
     def timed(fn: Callable[[], float]) -> tuple[float, float]:
+        """The best rate of ``--rounds`` runs (neighbours on a shared machine only ever slow a run down)."""
         t = time.perf_counter()
-        rate = fn()
+        rate = max(fn() for _ in range(args.rounds))
         return rate, time.perf_counter() - t
 
     one, s = timed(lambda: time_single(env_id, args.steps))
@@ -174,7 +176,7 @@ def main() -> None:
     lines = [
         f"# Vector env throughput, {env_id} ({date}, {cores} cores, MuJoCo {mujoco.__version__})",
         "",
-        f"Load average (1 min) at the start {start_load}, highest during the run {busy}"
+        f"Best of {args.rounds} runs per figure. Load average (1 min) at the start {start_load}, highest during the run {busy}"
         + (" — above 1.5 on 2 cores: other work shared the machine, the scaling figures are low bounds." if busy > 1.5 else "."),
         "",
         "| what | n | steps/s | ratio | of | goal | met | cores | load |",
