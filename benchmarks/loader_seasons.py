@@ -10,7 +10,8 @@ summer, autumn and winter sets (12 expert + 6 negatives each), every set on its 
   held-out summer, autumn and winter sets; two stages (approach vs. fill+lift merged, as the paper) and three.
   The paper uses 2-fold CV within summer for its summer column; here the summer column is a held-out summer set.
 * **Table 2** (Scenario 2): fitted and tested on a mix of all seasons (the three held-out sets and summer
-  training pooled, 2-fold cross-validation split by episode, repeated 5 times), two and three stages.
+  training pooled, 2-fold cross-validation split by episode, repeated twice: the paper repeats 5 times), two
+  and three stages.
 * **Table 3**: terminal-state accuracy (balanced: the terminal frame is rare) of the same classifiers, trained on
   summer and tested on each season, and on the mix.
 * **Figure 8**: cumulative learned reward (the potential-based form of the stage-terminal wrapper and the paper's
@@ -45,6 +46,7 @@ SETS = {
     "winter": ("winter", 12, 6, 3000),
 }
 TESTS = ("summer", "autumn", "winter")
+CV_REPEATS = 2  #: the paper repeats its 2-fold CV 5 times; twice keeps the 12 cells within an hour on 2 cores
 MAX_STEPS = 200  # a failed scoop is over well before; keeps random episodes from dominating the frames
 
 
@@ -68,7 +70,10 @@ def merge_stages(ds):
         stage = np.asarray(ep.stage)
         merged = np.where(stage >= 3, 2, np.minimum(stage, 1))
         done = np.asarray(ep.stages_done)
-        episodes.append(replace(ep, stage=merged, stages_done=np.stack([done[:, 0], done[:, 2]], axis=1)))
+        completed = np.asarray(ep.stage_completed)
+        # the end of fill is inside the merged stage now; the end of lift ends it
+        completed = np.select([completed == 0, completed == 2], [0, 1], -1)
+        episodes.append(replace(ep, stage=merged, stages_done=np.stack([done[:, 0], done[:, 2]], axis=1), stage_completed=completed))
     return Dataset(meta, episodes)
 
 
@@ -114,15 +119,15 @@ def fit(feature: str, clf: str, ds, feats: np.ndarray, trainable: bool):
 
 
 def mixed_cv(feature: str, clf: str, mix, feats: np.ndarray, trainable: bool) -> dict[str, float]:
-    """2-fold CV x 5 on the pooled seasons (the features fixed: the paper trains its TCR on summer only)."""
+    """2-fold CV x CV_REPEATS on the pooled seasons (the features fixed: the paper trains its TCR on summer only)."""
     from stagegym.wrappers.stage_terminal import StageTerminalConfig, cross_validate
 
     out = {}
     for label, ds in (("3", mix), ("2", merge_stages(mix))):
         cfg = StageTerminalConfig(feature=feature, classifier=clf, seed=0)
         # a trainable feature's summer-trained output is passed as fixed features (fold_features keeps them as is)
-        fold = [feats] * 10 if trainable else None
-        rep = cross_validate(ds, cfg, base_features=None if trainable else feats, fold_features=fold, traces=0)
+        fold = [feats] * (2 * CV_REPEATS) if trainable else None
+        rep = cross_validate(ds, cfg, repeats=CV_REPEATS, base_features=None if trainable else feats, fold_features=fold, traces=0)
         out[f"mix_stage{label}"] = rep.mean("stage_acc")
         if label == "3":
             out["mix_terminal_bacc"] = rep.mean("terminal_bacc")
@@ -155,7 +160,7 @@ def write_tables(rows: list[dict], path: Path) -> None:
         )
     lines += [
         "",
-        "## Table 2: trained and tested on all seasons mixed (2-fold CV x 5, split by episode)",
+        f"## Table 2: trained and tested on all seasons mixed (2-fold CV x {CV_REPEATS}, split by episode)",
         "",
         "| Feature | Classifier | two stages | three stages |",
         "|---|---|--:|--:|",
@@ -287,7 +292,33 @@ def main() -> None:
     feats = features_of(best["feature"], sets, sets["summer_train"])
     model = fit(best["feature"], best["classifier"], sets["summer_train"], feats["summer_train"], make_feature(best["feature"]).trainable)
     plot_cumulative(model, sets, feats, HERE / "loader_cumulative.png", f"{best['feature']} + {best['classifier']} trained on summer (three stages)")
+    quality_section(model, sets, best, HERE / "loader_seasons.md")
     print((HERE / "loader_seasons.md").read_text())
+
+
+def quality_section(model, sets: dict, best: dict, path: Path) -> None:
+    """The held-out reward metrics (stagegym.wrappers.quality) of the best summer-trained cell on each season."""
+    from stagegym.wrappers.quality import evaluate
+
+    lines = [
+        "",
+        f"## Held-out reward quality of the best summer-trained cell ({best['feature']} + {best['classifier']}, three stages)",
+        "",
+        "The reward as an agent gets it (potential form, gamma 0.99, smoothed, stage order kept) on each held-out season:",
+        "live stage accuracy, VOC (expert progress vs time), the worst AUROC of episode returns (expert vs each mistake and",
+        "random), whether every expert episode out-earns every failure, EPIC distance to the simulator's potential.",
+        "",
+        "| tested on | stage acc. | VOC | AUROC (worst) | expert above all | EPIC |",
+        "|---|--:|--:|--:|---|--:|",
+    ]
+    for s in TESTS:
+        q = evaluate(model, sets[s], train_seeds=sets["summer_train"].seed_ranges).summary()
+        lines.append(
+            f"| {s} | {100 * q['stage_accuracy']:.0f} % | {q['voc']:.2f} | {q['auroc_min']:.2f} | "
+            f"{'yes' if q['expert_above_all'] else 'no'} | {q['epic']:.2f} |"
+        )
+    with path.open("a") as fh:
+        fh.write("\n".join(lines) + "\n")
 
 
 if __name__ == "__main__":

@@ -278,8 +278,9 @@ class StageTerminalModel(RewardModel):
         return out, new_state
 
     def _rewards(self, p_stage: np.ndarray, p_term: np.ndarray, xs: np.ndarray, filt: StageFilter, state: RewardState,
-                 config: StageTerminalConfig | None = None) -> tuple[RewardOutput, RewardState]:  # fmt: skip
-        """Rewards of one frame per episode from raw probabilities, through the stage filter."""
+                 config: StageTerminalConfig | None = None, progress: np.ndarray | None = None) -> tuple[RewardOutput, RewardState]:  # fmt: skip
+        """Rewards of one frame per episode from raw probabilities, through the stage filter (``progress``: the
+        progress head's output for ``xs`` if already computed; it depends on the frame alone)."""
         cfg, s = config or self.config, self.num_stages
         stage, smooth, new_state = filt.step(p_stage, state)
         value = smooth @ np.arange(s) if cfg.stage_reward == "expected" else stage.astype(np.float64)
@@ -289,7 +290,8 @@ class StageTerminalModel(RewardModel):
         terminal_reward = (p_term >= 0.5).astype(np.float64) if cfg.terminal_reward == "hard" else p_term.astype(np.float64)
         d = (((xs - self.perceptual_mean[stage]) / self.perceptual_std[stage]) ** 2).mean(1)
         perceptual = np.exp2(stage - (s - 1)) * np.exp(-0.5 * d)
-        progress = self.progress_head.predict(xs) if self.progress_head is not None else np.zeros(len(xs))
+        if progress is None:
+            progress = self.progress_head.predict(xs) if self.progress_head is not None else np.zeros(len(xs))
         phi = (value + progress + terminal_reward) / (s + 1)
         first = state["filter_count"] == 0  # the reset frame: nothing done yet, nothing to pay
         new_state["potential_prev"] = phi
@@ -336,8 +338,10 @@ class StageTerminalModel(RewardModel):
         filt = self._filter(cfg)
         state = reward_state(filt, 1)
         outs = []
+        # the progress head reads each frame alone: one batched call, not one per frame (the filter is sequential)
+        progress = self.progress_head.predict(xs) if self.progress_head is not None and len(xs) else np.zeros(len(xs))
         for t in range(len(p_stage)):
-            out, state = self._rewards(p_stage[t : t + 1], p_term[t : t + 1], xs[t : t + 1], filt, state, cfg)
+            out, state = self._rewards(p_stage[t : t + 1], p_term[t : t + 1], xs[t : t + 1], filt, state, cfg, progress[t : t + 1])
             outs.append(out)
         if not outs:
             return RewardOutput(reward=np.zeros(0), stage=np.zeros(0, dtype=np.int64), potential=np.zeros(0))
