@@ -230,3 +230,10 @@ def test_expert_through_gym_make_in_every_season():
                     break
             wins += info["is_success"]
         assert wins >= 3, (season, wins)
+
+
+def test_a_twin_of_an_env_never_reset_has_the_same_state_layout():
+    """Planners copy the env they are handed, which may not have been reset yet."""
+    env = PileLoadingEnv()
+    twin = env.copy(render_mode=None)
+    assert twin.get_state().shape == env.get_state().shape

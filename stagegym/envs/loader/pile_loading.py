@@ -64,6 +64,8 @@ class PileLoadingEnv(LoaderEnv):
         paper="pile loading (001)",
     )
     task_obs_dim = 2
+    #: distance from the ridge to the pile's edge, m (drawn per episode; 0 until the first reset)
+    _toe: float = 0.0
 
     # ---------------------------------------------------------------- episode
     def _reset_task(self, rng: np.random.Generator) -> None:
