@@ -106,6 +106,24 @@ def time_cem(env_id: str, threads: int, plans: int) -> float:
     return rate
 
 
+def scaling_table(rows: list[dict], cores: int) -> list[str]:
+    """The README's table: per N, the batched env beside its peers, as ratios to one env and to each peer."""
+    by = {(r["what"], r["n"]): r for r in rows}
+    out = [
+        "| envs | one env just before | batched | vs one env | Gymnasium AsyncVectorEnv | SB3 SubprocVecEnv | batched / async | batched / subproc | cores, load |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---|",
+    ]
+    for n in sorted({r["n"] for r in rows if r["what"] == "batched"}):
+        b, a, s = by[("batched", n)], by[("gymnasium async", n)], by[("sb3 subproc", n)]
+        one = by[("one env (beside n)", n)]
+        out.append(
+            f"| {n} | {one['steps_per_s']:,.0f} | {b['steps_per_s']:,.0f} | {b['ratio']:.2f} | {a['steps_per_s']:,.0f} ({a['ratio']:.2f}) | "
+            f"{s['steps_per_s']:,.0f} ({s['ratio']:.2f}) | {by[('batched / async', n)]['ratio']:.2f} | "
+            f"{by[('batched / subproc', n)]['ratio']:.2f} | {cores}, {b['loadavg_1min']} |"
+        )
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--env", default="stagegym/PushBall-v0")
@@ -144,8 +162,12 @@ def main() -> None:
     one, s = timed(lambda: time_single(env_id, args.steps))
     record("one env", 1, one, 1.0, "one env", None, s)
     for n in [int(x) for x in args.n.split(",")]:
+        # the one-env reference again right before each N: the ratios pair neighbouring measurements,
+        # so slow changes of the machine's other work cancel
+        one, s = timed(lambda: time_single(env_id, args.steps))
+        record("one env (beside n)", n, one, 1.0, "one env", None, s)
         batched, s = timed(lambda: time_vector(lambda: gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point"), n, args.steps))
-        record("batched", n, batched, batched / one, "one env", 1.8, s)
+        record("batched", n, batched, batched / one, "one env, measured just before", 1.8, s)
         asy, s = timed(lambda: time_vector(lambda: gym.make_vec(env_id, num_envs=n, vectorization_mode="async"), n, args.steps))
         record("gymnasium async", n, asy, asy / one, "one env", None, s)
         record("batched / async", n, batched, batched / asy, "gymnasium async, same n", 2.0, 0.0)
@@ -156,11 +178,11 @@ def main() -> None:
     record("one env (again)", 1, one_again, one_again / one, "one env, first", None, s)
 
     pix = {"obs_mode": "pixels", "width": 64, "height": 64}
-    one_pix, s = timed(lambda: time_single(env_id, args.pixel_steps, **pix))
-    record("one pixel env 64x64", 1, one_pix, 1.0, "one pixel env", None, s)
     for n in (2, 4, 8):
+        one_pix, s = timed(lambda: time_single(env_id, args.pixel_steps, **pix))
+        record("one pixel env 64x64", n, one_pix, 1.0, "one pixel env", None, s)
         bp, s = timed(lambda: time_vector(lambda: gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point", **pix), n, args.pixel_steps))
-        record("batched pixels 64x64", n, bp, bp / one_pix, "one pixel env", 1.5, s)
+        record("batched pixels 64x64", n, bp, bp / one_pix, "one pixel env, measured just before", 1.5, s)
 
     c1, s = timed(lambda: time_cem(env_id, 1, args.plans))
     record("cem-sim 1 thread", 1, c1, 1.0, "cem-sim 1 thread", None, s)
@@ -184,6 +206,7 @@ def main() -> None:
     ]
     for r in rows:
         lines.append(f"| {r['what']} | {r['n']} | {r['steps_per_s']:.0f} | {r['ratio']} | {r['ratio_of']} | {r['goal']} | {r['meets_goal']} | {r['cpu_count']} | {r['loadavg_1min']} |")
+    lines += ["", "Scaling (total env steps/s, ratios in brackets):", ""] + scaling_table(rows, cores)
     md.write_text("\n".join(lines) + "\n")
     print(f"wrote {args.out} and {md}")
 
