@@ -22,6 +22,12 @@ from stagegym.envs.base import StageEnv
 from stagegym.sim.batched import OwnPhysics, PhysicsPool, PhysicsShard, ShardPool
 
 
+#: the calling thread's shard, relative to a worker's, in barrier stepping: it also runs the Python of
+#: all shards (measured on Push a Ball, 2 threads: that Python is 75-170 us per env step against ~280 us of
+#: physics, so an even split leaves the workers waiting; a half share balances 8-16 envs)
+MAIN_SHARE = 0.5
+
+
 @dataclass
 class Shards:
     """How a list of envs is split for batched stepping: contiguous slices, one physics shard and one set
@@ -30,7 +36,8 @@ class Shards:
     Two ways to run a step (:meth:`step`): ``pipelined`` (state observations): the calling thread runs
     every shard's Python and the physics goes to :class:`PhysicsPool` workers. Without ``overlap`` (the
     default): ``threads`` shards; once every control is written, shards 1.. step on the workers and shard
-    0 on the calling thread, then the Python of all shards runs. With ``overlap``: ``2 x threads`` shards,
+    0 (a :data:`MAIN_SHARE` share, none for very few envs) on the calling thread, then the Python of all
+    shards runs. With ``overlap``: ``2 x threads`` shards,
     each handed to a worker as soon as its controls are written, so the Python of one runs beside the
     physics of others; it hands the GIL back and forth more often, which on a loaded 2-core machine
     cost more than the overlap gained (measured). Otherwise (pixel observations, where
@@ -44,6 +51,8 @@ class Shards:
     pool: ShardPool | None
     workers: PhysicsPool | None
     overlap: bool = True
+    #: whether the calling thread steps shard 0 itself (barrier stepping)
+    main_steps: bool = True
 
     @classmethod
     def build(cls, envs: Sequence[StageEnv], num_threads: int | None, *, pipelined: bool = True, overlap: bool = True) -> Shards:
@@ -54,8 +63,17 @@ class Shards:
             raise ValueError(f"num_threads must be >= 1 (or 0/None for all CPUs); got {num_threads!r}.")
         n = len(envs)
         n_shards = max(1, min(2 * threads if pipelined and overlap else threads, n))
-        bounds = np.linspace(0, n, n_shards + 1).round().astype(int)
-        slices = [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]
+        main_steps = True
+        if pipelined and not overlap and n_shards > 1:
+            # the calling thread also runs every shard's Python, so its own shard is smaller
+            weights = np.array([MAIN_SHARE] + [1.0] * (n_shards - 1))
+            bounds = np.concatenate([[0], np.floor(np.cumsum(weights)[:-1] / weights.sum() * n), [n]]).astype(int)
+            main_steps = bounds[1] > 0
+            if not main_steps:  # too few envs for a share: every shard goes to a worker
+                bounds = np.concatenate([[0], np.linspace(0, n, n_shards)[1:].round()]).astype(int)
+        else:
+            bounds = np.linspace(0, n, n_shards + 1).round().astype(int)
+        slices = [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
         if type(envs[0])._simulate is StageEnv._simulate:
             physics = [PhysicsShard([e.model for e in envs[s]]) for s in slices]
             hooks_cls = type(envs[0])._batched_hooks() or BatchedHooks
@@ -67,8 +85,9 @@ class Shards:
             h.bind(p)
         if pipelined and overlap:
             return cls(slices, physics, hooks, None, PhysicsPool(min(threads, n_shards)), True)
-        if pipelined:  # the caller steps shard 0 itself: threads - 1 workers (none for one thread)
-            return cls(slices, physics, hooks, None, PhysicsPool(n_shards - 1) if n_shards > 1 else None, False)
+        if pipelined:  # the caller steps shard 0 itself (if it has a share): the other shards on workers
+            workers = len(slices) - 1 if main_steps else len(slices)
+            return cls(slices, physics, hooks, None, PhysicsPool(workers) if workers > 0 else None, False, main_steps)
         return cls(slices, physics, hooks, ShardPool(n_shards), None)
 
     @property
@@ -76,8 +95,8 @@ class Shards:
         """Threads that run physics at once."""
         if self.pool is not None:
             return self.pool.num_shards
-        if self.overlap:
-            return self.workers.threads
+        if self.overlap or not self.main_steps:
+            return self.workers.threads if self.workers is not None else 1
         return len(self.slices)
 
     @property
@@ -117,10 +136,12 @@ class Shards:
                     pending.append((k, ids, self.workers.submit(physics, k, ids) if len(ids) else None))
             else:  # all controls first, then every shard's physics at once, shard 0's on this thread
                 ready = [(k, pre(k)) for k in range(len(self.slices))]
-                pending = [(k, ids, self.workers.submit(physics, k, ids) if len(ids) else None) for k, ids in ready[1:]]
-                if len(ready[0][1]):
-                    physics(*ready[0])
-                pending.insert(0, (*ready[0], None))
+                first = 1 if self.main_steps else 0
+                pending = [(k, ids, self.workers.submit(physics, k, ids) if len(ids) else None) for k, ids in ready[first:]]
+                if self.main_steps:
+                    if len(ready[0][1]):
+                        physics(*ready[0])
+                    pending.insert(0, (*ready[0], None))
         finally:
             for _, _, future in pending:  # never leave a shard stepping behind an error
                 if future is not None:

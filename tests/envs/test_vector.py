@@ -329,10 +329,10 @@ def test_close_frees_the_threads(obs_mode):
     inner = venv.unwrapped
     venv.reset(seed=0)
     venv.step(np.zeros((4, 5), np.float32))
-    # state: the caller runs the Python and shard 0's physics, up to 2 workers (started as needed) the
-    # others'; pixels: the caller runs shard 0, 2 threads the others
-    assert inner.num_threads == 3
-    assert 1 <= inner.threads_alive <= 2 if obs_mode == "state" else inner.threads_alive == 2
+    # state: the caller runs the Python (and a small shard's physics, if any), workers (started as
+    # needed) the other shards; pixels: the caller runs shard 0, 2 threads the others
+    assert 1 <= inner.num_threads <= 3
+    assert 1 <= inner.threads_alive <= 3 if obs_mode == "state" else inner.threads_alive == 2
     venv.close()
     assert inner.threads_alive == 0 and inner.closed
     assert threading.active_count() <= before
