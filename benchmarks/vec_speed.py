@@ -10,6 +10,9 @@ ratio to a figure of the same run, with the core count and the ``uptime`` load a
 * ``async N``: Gymnasium's ``AsyncVectorEnv`` (one subprocess per env), ``subproc N``: SB3's
   ``SubprocVecEnv``; the batched figure divided by theirs is ``batched_vs_peer`` (goal >= 2);
 * ``pixels``: one ``obs_mode="pixels"`` 64x64 env against the batched pixel env (goal >= 1.5);
+* ``cpu model``: CPU time per env step of the batched env's calling thread and of its other threads
+  against one env's; on free cores a step takes about the larger of the two, so ``one env / larger`` is
+  an *estimate* of the batched ratio there, robust to neighbours (labelled as such, not a goal figure);
 * ``cem``: CEM-sim candidate steps/s (``CEMPlanner.plan`` on Push a Ball, default population 32) with
   ``CEMConfig.threads=2`` against ``threads=1`` (goal >= 1.7).
 
@@ -66,6 +69,31 @@ def time_single(env_id: str, steps: int, **kwargs) -> float:
     rate = steps / (time.perf_counter() - t)
     env.close()
     return rate
+
+
+def cpu_split(env_id: str, n: int, steps: int) -> tuple[float, float, float]:
+    """CPU microseconds per env step of one env, and of the batched env's calling thread and of its other
+    threads; on free cores a step takes about the larger of the two batched figures."""
+    env = gym.make(env_id)
+    env.reset(seed=0)
+    acts = actions_for(env.action_space, steps, 2)
+    c = time.thread_time()
+    for a in acts:
+        _, _, term, trunc, _ = env.step(a)
+        if term or trunc:
+            env.reset()
+    single = (time.thread_time() - c) / steps * 1e6
+    venv = gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point")
+    venv.reset(seed=0)
+    rounds = max(steps // n, 10)
+    acts = actions_for(venv.single_action_space, rounds * n, 3).reshape(rounds, n, -1)
+    venv.step(acts[0])
+    c, m = time.process_time(), time.thread_time()
+    for a in acts:
+        venv.step(a)
+    total, main = (time.process_time() - c) / (rounds * n) * 1e6, (time.thread_time() - m) / (rounds * n) * 1e6
+    venv.close()
+    return single, main, total - main
 
 
 def time_vector(make: Callable[[], object], n: int, steps: int, *, sb3: bool = False) -> float:
@@ -174,6 +202,12 @@ def main() -> None:
         sub, s = timed(lambda: time_vector(lambda: make_vec_env(f"stagegym:{env_id}", n_envs=n, vec_env_cls=SubprocVecEnv), n, args.steps, sb3=True))
         record("sb3 subproc", n, sub, sub / one, "one env", None, s)
         record("batched / subproc", n, batched, batched / sub, "sb3 subproc, same n", 2.0, 0.0)
+    for n in [int(x) for x in args.n.split(",")]:
+        t0 = time.perf_counter()
+        single, main, rest = cpu_split(env_id, n, args.steps)
+        est = single / max(main, rest)
+        record(f"cpu model: main {main:.0f} / other threads {rest:.0f} / one env {single:.0f} us", n, 1e6 / max(main, rest), est,
+               "one env; an estimate for free cores from CPU time, not a measurement", None, time.perf_counter() - t0)  # fmt: skip
     one_again, s = timed(lambda: time_single(env_id, args.steps))
     record("one env (again)", 1, one_again, one_again / one, "one env, first", None, s)
 
