@@ -111,10 +111,11 @@ def stage_and_terminal_acc(model, ds, feats: np.ndarray, stages: int) -> tuple[f
     return acc, bacc
 
 
-def fit(feature: str, clf: str, ds, feats: np.ndarray, trainable: bool):
+def fit(feature: str, clf: str, ds, feats: np.ndarray, trainable: bool, progress: bool = False):
     from stagegym.wrappers.stage_terminal import StageTerminalConfig, StageTerminalModel
 
-    model = StageTerminalModel(StageTerminalConfig(feature=feature, classifier=clf, seed=0))
+    # the tables read the stage and terminal classifiers only: no within-stage progress regressor to fit
+    model = StageTerminalModel(StageTerminalConfig(feature=feature, classifier=clf, seed=0, progress_head=progress))
     return model.fit(ds, base_features=feats, feature_fitted=trainable)
 
 
@@ -124,7 +125,7 @@ def mixed_cv(feature: str, clf: str, mix, feats: np.ndarray, trainable: bool) ->
 
     out = {}
     for label, ds in (("3", mix), ("2", merge_stages(mix))):
-        cfg = StageTerminalConfig(feature=feature, classifier=clf, seed=0)
+        cfg = StageTerminalConfig(feature=feature, classifier=clf, seed=0, progress_head=False)
         # a trainable feature's summer-trained output is passed as fixed features (fold_features keeps them as is)
         fold = [feats] * (2 * CV_REPEATS) if trainable else None
         rep = cross_validate(ds, cfg, repeats=CV_REPEATS, base_features=None if trainable else feats, fold_features=fold, traces=0)
@@ -290,7 +291,7 @@ def main() -> None:
     plot_transfer(rows, HERE / "loader_seasons.png")
     best = max(rows, key=lambda r: r.get("winter_stage3", 0.0))
     feats = features_of(best["feature"], sets, sets["summer_train"])
-    model = fit(best["feature"], best["classifier"], sets["summer_train"], feats["summer_train"], make_feature(best["feature"]).trainable)
+    model = fit(best["feature"], best["classifier"], sets["summer_train"], feats["summer_train"], make_feature(best["feature"]).trainable, progress=True)
     plot_cumulative(model, sets, feats, HERE / "loader_cumulative.png", f"{best['feature']} + {best['classifier']} trained on summer (three stages)")
     quality_section(model, sets, best, HERE / "loader_seasons.md")
     print((HERE / "loader_seasons.md").read_text())
