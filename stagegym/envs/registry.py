@@ -68,13 +68,13 @@ def register_env(env_class: type, name: str | None = None) -> str:
     ``gym.make_vec(id, num_envs=N, vectorization_mode="vector_entry_point")``."""
     env_id = f"stagegym/{name or env_class.task.name}-v0"
     if env_id not in gym.registry:
-        from stagegym.envs.vector import VectorEntryPoint  # the batched vector env, same class
+        from stagegym.envs.vector import vector_entry_point  # the batched vector env, same class
 
         entry_point = f"{env_class.__module__}:{env_class.__qualname__}"
         gym.register(
             id=env_id,
             entry_point=entry_point,
-            vector_entry_point=VectorEntryPoint(entry_point),
+            vector_entry_point=vector_entry_point(entry_point),
             max_episode_steps=env_class.task.max_episode_steps,
         )
     return env_id

@@ -446,4 +446,24 @@ class VectorEntryPoint:
         return f"VectorEntryPoint({self.entry_point!r})"
 
 
-__all__ = ["BatchedHooks", "StageVectorEnv", "VectorEntryPoint"]
+def vector_entry_point(entry_point: str) -> str:
+    """The ``vector_entry_point`` string registered beside an env class's ``"module:Class"`` entry point.
+
+    A string, not the :class:`VectorEntryPoint` object itself, so that the env spec stays plain data
+    (``EnvSpec.to_json``, as Minari and ``gymnasium.pprint_registry`` use it): Gymnasium resolves it with
+    ``getattr`` on this module, whose ``__getattr__`` builds the creator.
+    """
+    module, _, cls = entry_point.partition(":")
+    if not module or not cls or "|" in entry_point:
+        raise ValueError(f"entry point must be 'module:Class'; got {entry_point!r}.")
+    return f"{__name__}:batched|{module}|{cls}"
+
+
+def __getattr__(name: str) -> Any:
+    if name.startswith("batched|"):
+        _, module, cls = name.split("|")
+        return VectorEntryPoint(f"{module}:{cls}")
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+__all__ = ["BatchedHooks", "StageVectorEnv", "VectorEntryPoint", "vector_entry_point"]

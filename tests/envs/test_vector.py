@@ -86,6 +86,12 @@ def test_make_vec_gives_the_batched_env(env_id):
         venv.close()
 
 
+def test_the_env_spec_stays_plain_data():
+    spec = gym.spec("stagegym/PushBall-v0")
+    assert isinstance(spec.vector_entry_point, str)
+    assert gym.envs.registration.EnvSpec.from_json(spec.to_json()).vector_entry_point == spec.vector_entry_point
+
+
 @pytest.mark.parametrize("env_id", ENV_IDS)
 def test_exact_against_single_envs_through_resets(env_id):
     # short episodes: several truncations and autoresets within the run
