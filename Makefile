@@ -31,6 +31,7 @@ demo: $(VENV)/.stamp
 	$(BIN)/stagegym play stagegym/Tetris-v0 --expert --seed 0 --video out/tetris.mp4
 	$(BIN)/stagegym play stagegym/KitAssembly-v0 --expert --seed 0 --video out/kit_assembly.mp4
 	$(BIN)/stagegym play stagegym/PushBall-v0 --expert --seed 0 --video out/push_ball.mp4
+	$(BIN)/stagegym play stagegym/PileLoading-v0 --expert --seed 0 --season winter --video out/pile_loading.mp4
 
 test: $(VENV)/.stamp
 	$(BIN)/python -m pytest $(PYTEST_ARGS)
