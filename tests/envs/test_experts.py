@@ -12,7 +12,7 @@ MISTAKES = {
     "stagegym/Tetris-v0": ("slip", "drop"),
     "stagegym/KitAssembly-v0": ("let_go", "drop"),
     "stagegym/PushBall-v0": ("short", "knock"),
-    "stagegym/PileLoading-v0": ("short", "dump"),
+    "stagegym/PileLoading-v0": ("short", "dump", "raise_empty"),
     "stagegym/TemplateReach-v0": ("stop_short",),
 }
 

@@ -157,10 +157,17 @@ class Operator:
         ``short``: drives up slowly and brakes as the bucket reaches the pile's edge instead of crowding into it,
         then runs the scoop motion (curl, lift) there (the right motions without the outcome: ``fill`` fails).
         ``dump``: fills properly, then tips the bucket forward while lifting and loses the load (``lift`` fails).
+        ``raise_empty``: stops 0.8-2 m before the pile (or where it starts, if nearer) and curls and raises the
+        empty bucket there: the look of the ``lift`` stage without the approach or a load (``approach`` fails).
+        A planner on a reward that never saw this raised an empty bucket where it stood.
     """
 
-    MISTAKES = {"short": "stops crowding at the pile's edge, then curls and lifts", "dump": "tips the load out while lifting"}
-    MISTAKE_STAGE = {"short": 1, "dump": 2}
+    MISTAKES = {
+        "short": "drives up slowly and brakes at the pile's edge, then curls and lifts there",
+        "dump": "tips the load out while lifting",
+        "raise_empty": "stops 0.8-2 m before the pile and curls and lifts the empty bucket there",
+    }
+    MISTAKE_STAGE = {"short": 1, "dump": 2, "raise_empty": 0}
 
     def __init__(self, env: PileLoadingEnv, noise: float = 0.0, mistake: str | None = None, seed: int | None = None) -> None:
         self.noise, self.rng = expert_args(env, noise, mistake, self.MISTAKES, seed)
@@ -171,6 +178,7 @@ class Operator:
         self.curl_rate = r.uniform(0.2, 0.4)
         self.boom_rate = r.uniform(0.1, 0.3)
         self.depth = r.uniform(0.45, 0.7)  # heap height at the cutting edge where scooping starts, m
+        self.stop_gap = r.uniform(0.8, 2.0)  # the ``raise_empty`` mistake: where it stops short of the pile, m
         self.aim = r.uniform(1.4, 2.0)  # target fill, in multiples of the stage threshold
         self.phase = "approach"
         self.steps = 0
@@ -204,7 +212,10 @@ class Operator:
             near = float(np.hypot(*(env.lip_pos()[:2] - env.soil.centre))) - env._toe < 0.8
             boom = float(np.clip(((0.01 if near else 0.06) - env.joint("boom")) / 0.05, -1.0, 1.0))
             bucket = self._level(-0.03)
-            if env.heap_ahead() >= TOE_H or (self.mistake == "short" and env.heap_ahead(AHEAD + 0.05) >= TOE_H):
+            gap = float(np.hypot(*(env.lip_pos()[:2] - env.soil.centre))) - env._toe
+            if self.mistake == "raise_empty" and gap < self.stop_gap:
+                self.phase, self.steps = "curl", 0  # the whole lift motion, with nothing in the bucket
+            elif env.heap_ahead() >= TOE_H or (self.mistake == "short" and env.heap_ahead(AHEAD + 0.05) >= TOE_H):
                 self.phase, self.steps = "crowd", 0
         elif self.phase == "crowd":
             # push the level bucket into the pile until it is deep in (or stalls)
@@ -226,7 +237,7 @@ class Operator:
             if fill >= target or env.bucket_pitch() > 0.6 or self.steps > 40:
                 self.phase, self.steps = "curl", 0
         elif self.phase == "curl":
-            throttle = 0.1 if self.mistake != "short" else 0.0
+            throttle = 0.0 if self.mistake in ("short", "raise_empty") else 0.1
             bucket = self._level(0.75)
             boom = 0.2
             if env.bucket_pitch() > 0.7 or self.steps > 20:
