@@ -125,8 +125,8 @@ def test_seasons_change_the_images_but_not_the_stage_logic():
         assert np.isclose(env.soil.total_volume(), summer.soil.total_volume())
     assert np.abs(images["summer"] - images["winter"]).mean() > 20
     assert np.abs(images["summer"] - images["autumn"]).mean() > 20
-    # winter light is low: the winter view is darker than the summer one for the same scene
-    assert images["winter"].mean() != images["summer"].mean()
+    # winter light is low: the winter view of the same scene, snow and all, is darker than the summer one
+    assert images["winter"].mean() < images["summer"].mean() - 3
 
 
 def test_seeded_episodes_with_the_particle_pool_are_bit_identical():

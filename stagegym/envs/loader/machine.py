@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from abc import abstractmethod
 from typing import Any
 
 import mujoco
@@ -75,7 +76,6 @@ class LoaderEnv(StageEnv):
         self._lip = m.site("bucket_lip").id
         self._bucket = m.body("bucket").id
         self._look = np.zeros(LOOK_SIZE)
-        self._synced: dict[int, int] = {}
 
     # ---------------------------------------------------------------- model
     def _family_kwargs(self) -> dict[str, Any]:
@@ -109,13 +109,13 @@ class LoaderEnv(StageEnv):
         d.act[self._valve_act] = [steer, boom, bucket, 0.0]
 
     def _reset_sim(self, rng: np.random.Generator) -> None:
-        self._look = draw_look(self.season, rng)
+        self._look = draw_look(rng)
         apply_look(self.model, self._look, self.season)
         self._reset_task(rng)
-        self._synced.clear()
 
+    @abstractmethod
     def _reset_task(self, rng: np.random.Generator) -> None:
-        raise NotImplementedError
+        """Lay out the task (the pile, the machine's start) after the season's look is drawn."""
 
     # ---------------------------------------------------------------- stepping
     def _apply_action(self, action: np.ndarray) -> None:

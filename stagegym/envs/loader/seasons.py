@@ -113,25 +113,25 @@ def add_looks(spec: mujoco.MjSpec, s: Season) -> None:
     )
 
 
-#: per-episode look: sun direction (3), sun diffuse (3), heap, ground and dug tints (3 each)
-LOOK_SIZE = 15
+#: per-episode look, as draws independent of the season: sun elevation within the season's range (0-1),
+#: sun azimuth (rad), sun strength factor, heap, ground and dug tints (3 each). The season turns them into
+#: light and colours, so a state restored into another season's env is lit as that season.
+LOOK_SIZE = 12
 
 
-def draw_look(s: Season, rng: np.random.Generator) -> np.ndarray:
-    """The random part of an episode's look within its season (stored in the env state)."""
-    elevation = np.radians(rng.uniform(*s.sun_elevation_deg))
-    azimuth = rng.uniform(-np.pi, np.pi)
-    direction = -np.array([np.cos(elevation) * np.cos(azimuth), np.cos(elevation) * np.sin(azimuth), np.sin(elevation)])
-    diffuse = s.sun_diffuse * rng.uniform(0.85, 1.15) * np.array(s.sun_tint)
-    tints = rng.uniform(0.9, 1.1, size=9)
-    return np.concatenate([direction, diffuse, tints])
+def draw_look(rng: np.random.Generator) -> np.ndarray:
+    """The random part of an episode's look (stored in the env state)."""
+    return np.concatenate([[rng.uniform(0.0, 1.0), rng.uniform(-np.pi, np.pi), rng.uniform(0.85, 1.15)], rng.uniform(0.9, 1.1, size=9)])
 
 
 def apply_look(model: mujoco.MjModel, look: np.ndarray, s: Season) -> None:
-    """Write an episode's look into the model (light and material colours; textures stay)."""
+    """Write an episode's look in season ``s`` into the model (light and material colours; textures stay)."""
+    lo, hi = s.sun_elevation_deg
+    elevation = np.radians(lo + float(look[0]) * (hi - lo))
+    azimuth = float(look[1])
     sun = model.light("sun").id
-    model.light_dir[sun] = look[0:3]
-    model.light_diffuse[sun] = look[3:6]
+    model.light_dir[sun] = -np.array([np.cos(elevation) * np.cos(azimuth), np.cos(elevation) * np.sin(azimuth), np.sin(elevation)])
+    model.light_diffuse[sun] = s.sun_diffuse * float(look[2]) * np.array(s.sun_tint)
     model.light_ambient[sun] = s.ambient
     for k, name in enumerate(("heap", "ground", "dug")):
-        model.mat_rgba[model.material(name).id, :3] = look[6 + 3 * k : 9 + 3 * k]
+        model.mat_rgba[model.material(name).id, :3] = look[3 + 3 * k : 6 + 3 * k]
