@@ -1,0 +1,1 @@
+"""The Kawada Nextage Open dual-arm family: cloth folding on a table."""
