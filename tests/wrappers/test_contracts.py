@@ -34,6 +34,7 @@ def ds(tmp_path_factory):
 def _models(ds):
     """One fitted model per learned plugin, with every episodic option switched on."""
     from stagegym.templates.reward import GoalImageReward
+    from stagegym.wrappers.boda import BODAConfig, BODAReward
     from stagegym.wrappers.stage_terminal import StageTerminalModel
     from stagegym.wrappers.tcn import TCNRewardConfig, TCNRewardModel
 
@@ -44,6 +45,8 @@ def _models(ds):
         ).fit(ds),  # fmt: skip
         "tcn": TCNRewardModel(TCNRewardConfig(steps=5, batch=8, bins=10)).fit(ds),
         "goal-image": GoalImageReward().fit(ds),
+        # alpha low so that BODA judges (and its stage machine moves) within the test's few steps
+        "boda": BODAReward(BODAConfig(alpha=0.3, classifier_steps=20, action_steps=10, change_steps=10, batch=8, spans=1, dim=8)).fit(ds),
     }
 
 
@@ -52,7 +55,7 @@ def models(ds):
     return _models(ds)
 
 
-@pytest.mark.parametrize("plugin", ["stage-terminal", "tcn", "goal-image"])
+@pytest.mark.parametrize("plugin", ["stage-terminal", "tcn", "goal-image", "boda"])
 def test_planning_between_steps_leaves_the_live_rewards_bit_identical(models, ds, plugin):
     model = models[plugin]
     kwargs = {**ds.meta.env_kwargs}
@@ -77,7 +80,7 @@ def test_planning_between_steps_leaves_the_live_rewards_bit_identical(models, ds
         assert {k: np.asarray(v).tolist() for k, v in i1.items()} == {k: np.asarray(v).tolist() for k, v in i2.items()}
 
 
-@pytest.mark.parametrize("plugin", ["stage-terminal", "tcn", "goal-image"])
+@pytest.mark.parametrize("plugin", ["stage-terminal", "tcn", "goal-image", "boda"])
 def test_score_is_pure_and_batched_rows_are_independent(models, ds, plugin):
     """Scoring must not change its input state, and row i of a batch equals scoring row i alone."""
     model = models[plugin]
@@ -121,6 +124,7 @@ def test_template_reward_plugin_is_found_by_entry_point_and_runs_in_bench(ds, tm
     from stagegym.bench.run import run_bench
     from stagegym.bench.store import read_records
     from stagegym.templates.reward import GoalImageReward
+    from stagegym.wrappers.boda import BODAConfig, BODAReward
     from stagegym.wrappers import available_rewards
 
     assert "goal-image" not in available_rewards()

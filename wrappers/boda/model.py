@@ -1,0 +1,187 @@
+"""The BODA reward model: stage classifiers for the per-step reward, the stage machine as reward state,
+and BODA (action module AND environment-change module, or one of them for the ablations) as the judge."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+import torch
+
+from stagegym.contracts import RewardModel, RewardOutput, RewardState
+from stagegym.wrappers.boda import machine
+from stagegym.wrappers.boda.config import BODAConfig
+from stagegym.wrappers.boda.modules import ActionModule, ChangeModule, StageClassifiers
+from stagegym.wrappers.boda.samples import Queries, build_queries, instructions, median_stage_lengths
+from stagegym.wrappers.model_file import FittedOn
+
+
+class BODAReward(RewardModel):
+    """Stage-wise reward judged by BODA (see the package docstring). Observation only: it reads ``pixels``.
+
+    ``score`` is pure: the stage machine (:mod:`.machine`) lives in the reward state, so a planner scores
+    candidates from copies of the live state. ``judge`` is BODA itself, for evaluation.
+    """
+
+    name: ClassVar[str] = "boda"
+    obs_keys = ("pixels",)
+
+    def __init__(self, config: BODAConfig | None = None, **kwargs: Any) -> None:
+        if config is not None and kwargs:
+            raise TypeError("pass either a BODAConfig or keyword options, not both")
+        self.config = config if config is not None else BODAConfig(**kwargs)
+        self.classifiers: StageClassifiers | None = None
+        self.action: ActionModule | None = None
+        self.change: ChangeModule | None = None
+        self.fitted_on: FittedOn | None = None
+        self.stage_names: list[str] = []
+        self.seeds: list[list[int]] = []
+        self.fit_seconds: dict[str, float] = {}
+        self.losses: dict[str, list[float]] = {}
+
+    # ------------------------------------------------------------------ contract
+    @property
+    def num_stages(self) -> int:
+        return len(self.stage_names)
+
+    @property
+    def env_id(self) -> str | None:
+        return self.fitted_on.env_id if self.fitted_on is not None else None
+
+    @property
+    def train_seeds(self) -> list[list[int]] | None:
+        return [list(r) for r in self.seeds] or None
+
+    def env_kwargs(self) -> dict[str, Any]:
+        return self.fitted_on.image_kwargs() if self.fitted_on is not None else {}
+
+    def with_options(self, **options: Any) -> BODAReward:
+        """This fitted model with run-time options changed (``variant``, ``alpha``, ``reward``, ...)."""
+        unknown = sorted(set(options) - set(BODAConfig.RUNTIME))
+        if unknown:
+            raise TypeError(f"unknown BODA reward options {unknown}; the run-time ones are {list(BODAConfig.RUNTIME)}.")
+        self.config = replace(self.config, **options)
+        return self
+
+    def _fitted(self) -> tuple[StageClassifiers, ActionModule, ChangeModule, FittedOn]:
+        if self.classifiers is None or self.action is None or self.change is None or self.fitted_on is None:
+            raise RuntimeError("the BODA reward model is not fitted: call fit(dataset) or BODAReward.load(path).")
+        return self.classifiers, self.action, self.change, self.fitted_on
+
+    def init_state(self, batch: int = 1) -> RewardState:
+        fitted = self._fitted()[3]
+        return machine.init_state(int(batch), fitted.height, fitted.width)
+
+    def score(self, observations: dict[str, np.ndarray], state: RewardState) -> tuple[RewardOutput, RewardState]:
+        classifiers, _, _, fitted = self._fitted()
+        pixels = np.asarray(observations["pixels"])
+        b = len(np.asarray(state.get("stage", ())))
+        if pixels.dtype != np.uint8 or pixels.shape != (b, fitted.height, fitted.width, 3):
+            raise ValueError(
+                f"the boda reward scores uint8 frames (B, {fitted.height}, {fitted.width}, 3), one per episode of the state "
+                f"(B={b}); got {pixels.dtype} {pixels.shape}."
+            )
+        machine.check_state(state, b, fitted.height, fitted.width)
+        cfg = self.config
+        with _threads(cfg.threads):
+            probs = classifiers(pixels)
+            new, verdict, target = machine.step(probs, pixels, state, self.judge, cfg.alpha)
+        S = self.num_stages
+        phi = machine.potential(new["stage"], new["mode"], probs, S)
+        phi = np.where(new["stage"] >= S, 1.0, phi)
+        fresh = np.asarray(state["fresh"], bool)
+        if cfg.reward == "potential":
+            reward = np.where(fresh, 0.0, cfg.gamma * phi - np.asarray(state["phi"]))
+        else:
+            c = probs[np.arange(b), target]
+            reward = np.log(np.clip(c, 1e-6, 1.0)) + cfg.bonus * (verdict == machine.PASS)
+        new["phi"] = phi
+        extras = {"judge": verdict, "target": target, "mode": new["mode"].copy(), "c": probs[np.arange(b), target]}
+        return RewardOutput(reward=reward.astype(np.float64), stage=new["stage"].copy(), potential=phi, extras=extras), new
+
+    # ------------------------------------------------------------------ BODA
+    def judge(self, start: np.ndarray, end: np.ndarray, stage: np.ndarray, modules: tuple[str, ...] | None = None) -> np.ndarray:
+        """BODA's verdict on stage ends: ``stage[i]`` done between ``start[i]`` and ``end[i]``? The modules
+        of the configured variant must all agree (``modules`` overrides the variant)."""
+        _, action, change, _ = self._fitted()
+        modules = modules if modules is not None else self.config.modules
+        ok = np.ones(len(stage), bool)
+        if "action" in modules:
+            ok &= action.judge(end, stage)
+        if "change" in modules:
+            ok &= change.judge(start, end, stage)
+        return ok
+
+    # ------------------------------------------------------------------ fitting
+    def fit(self, dataset: Any) -> BODAReward:
+        """Fit on a :class:`stagegym.data.Dataset` (or a path to one): experts, mistake modes, random."""
+        from stagegym.data import Dataset, load
+
+        ds: Dataset = load(dataset) if isinstance(dataset, (str, Path)) else dataset
+        cfg = self.config
+        meta = ds.meta
+        lengths = median_stage_lengths(ds)
+        roles = {k.split(":", 1)[1]: cfg.role(k.split(":", 1)[1]) for k in ds.kinds() if k.startswith("mistake:")}
+        queries = build_queries(ds, lengths, roles)
+        inst = instructions(ds, cfg.spans, cfg.jitter, cfg.seed)
+        common = {"batch": cfg.batch, "lr": cfg.lr, "seed": cfg.seed, "max_seconds": cfg.max_seconds}
+        with _threads(cfg.threads):
+            t0 = time.perf_counter()
+            keep = [ep for ep in ds.episodes if ep.kind in cfg.classifier_kinds]
+            if not keep:
+                raise ValueError(f"no episodes of kinds {cfg.classifier_kinds} to fit the stage classifiers on ({ds.summary()}).")
+            frames = np.concatenate([ep.pixels for ep in keep])
+            done = np.concatenate([ep.stages_done for ep in keep])
+            self.classifiers, self.losses["classifiers"] = StageClassifiers.fit(frames, done, steps=cfg.classifier_steps, **common)
+            t1 = time.perf_counter()
+            self.action, self.losses["action"] = ActionModule.fit(inst, queries, dim=cfg.dim, margin=cfg.margin, steps=cfg.action_steps, **common)
+            t2 = time.perf_counter()
+            self.change, self.losses["change"] = ChangeModule.fit(
+                inst, queries, dim=cfg.dim, margin=cfg.margin, crop_top=cfg.crop_top, steps=cfg.change_steps, **common
+            )
+            t3 = time.perf_counter()
+        self.fit_seconds = {"classifiers": t1 - t0, "action": t2 - t1, "change": t3 - t2}
+        self.fitted_on = FittedOn(meta.env_id, int(meta.width), int(meta.height), meta.camera)
+        self.fitted_on.camera = self.fitted_on.image_kwargs().get("camera")  # the name, never "the default"
+        self.stage_names = list(meta.stage_names)
+        self.seeds = [list(map(int, r)) for r in ds.seed_ranges]
+        return self
+
+    def queries(self, dataset: Any) -> Queries:
+        """The stage-end queries of ``dataset`` (held-out episodes, for evaluation)."""
+        from stagegym.data import load
+
+        ds = load(dataset) if isinstance(dataset, (str, Path)) else dataset
+        roles = {k.split(":", 1)[1]: self.config.role(k.split(":", 1)[1]) for k in ds.kinds() if k.startswith("mistake:")}
+        return build_queries(ds, median_stage_lengths(ds), roles)
+
+    # ------------------------------------------------------------------ files
+    def save(self, path: str | Path) -> None:
+        from stagegym.wrappers.boda.files import save_model
+
+        save_model(self, path)
+
+    @classmethod
+    def load(cls, path: str | Path) -> BODAReward:
+        from stagegym.wrappers.boda.files import load_model
+
+        return load_model(cls, path)
+
+
+class _threads:
+    """Run a block with ``n`` torch threads (None: leave the setting alone)."""
+
+    def __init__(self, n: int | None) -> None:
+        self.n, self.old = n, None
+
+    def __enter__(self) -> None:
+        if self.n is not None:
+            self.old = torch.get_num_threads()
+            torch.set_num_threads(int(self.n))
+
+    def __exit__(self, *exc: Any) -> None:
+        if self.old is not None:
+            torch.set_num_threads(self.old)

@@ -1,0 +1,198 @@
+"""Fitting and applying BODA's three parts: the stage classifiers, the action module (Siamese network I)
+and the environment-change module (Siamese network II). Each is a network plus the few numbers it is
+judged with; :mod:`.files` stores them, :mod:`.model` composes them.
+
+Decision rules (both thresholds are calibrated on the training queries, at the middle of the range of
+thresholds with the best F1, so a perfectly separated training set does not put them on its edge):
+
+* action: the distance of the observation's embedding to the *nearest* instruction image of the stage
+  (instructions differ in where the objects are) is below ``threshold``;
+* environment change: the comparator's mean probability over the stage's instruction changes that
+  they show the same change as the observed one is above ``threshold``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from stagegym.wrappers.boda.nets import ActionNet, ChangeNet, StageNet, contrastive, crop_rows, seeded, shift, to_tensor, train
+from stagegym.wrappers.boda.samples import Instructions, Queries
+
+
+def calibrate(score: np.ndarray, label: np.ndarray, higher_is_match: bool) -> float:
+    """The middle of the widest run of thresholds with the best F1 of ``score`` against ``label``."""
+    s = np.asarray(score, np.float64) if higher_is_match else -np.asarray(score, np.float64)
+    label = np.asarray(label, bool)
+    cuts = np.unique(s)
+    if len(cuts) == 1 or label.all() or not label.any():
+        t = float(cuts[0])
+        return t if higher_is_match else -t
+    mids = (cuts[:-1] + cuts[1:]) / 2
+    f1 = np.array([f1_score(label, s > m) for m in mids])
+    best = np.flatnonzero(f1 >= f1.max() - 1e-9)
+    t = float((mids[best[0]] + mids[best[-1]]) / 2)
+    return t if higher_is_match else -t
+
+
+def f1_score(truth: np.ndarray, pred: np.ndarray) -> float:
+    tp = float(np.sum(truth & pred))
+    denom = float(np.sum(truth) + np.sum(pred))
+    return 2 * tp / denom if denom else 1.0
+
+
+def _batched(fn, x: torch.Tensor, batch: int = 512) -> torch.Tensor:
+    with torch.inference_mode():
+        return torch.cat([fn(x[i : i + batch]) for i in range(0, len(x), batch)]) if len(x) else fn(x)
+
+
+# ---------------------------------------------------------------------------------------------- C_s
+@dataclass
+class StageClassifiers:
+    """``C_s(o)`` for every stage (probabilities ``(N, S)``)."""
+
+    net: StageNet
+
+    @classmethod
+    def fit(cls, frames: np.ndarray, done: np.ndarray, *, steps: int, batch: int, lr: float, seed: int, max_seconds: float | None) -> tuple[StageClassifiers, list[float]]:
+        """Multi-label BCE on ``done[t, s]`` (the stage record of the training frames)."""
+        x = to_tensor(frames)
+        y = torch.as_tensor(np.asarray(done, np.float32))
+        net = seeded(seed, lambda: StageNet(y.shape[1]))
+        n = len(x)
+
+        def step(rng: np.random.Generator) -> torch.Tensor:
+            idx = torch.as_tensor(rng.integers(0, n, size=batch))
+            return torch.nn.functional.binary_cross_entropy_with_logits(net(shift(x[idx], rng)), y[idx])
+
+        losses = train(net, step, steps, lr, seed, max_seconds)
+        return cls(net), losses
+
+    def __call__(self, frames: np.ndarray) -> np.ndarray:
+        return torch.sigmoid(_batched(self.net, to_tensor(frames))).numpy().astype(np.float64)
+
+
+# ---------------------------------------------------------------------------------------------- action
+@dataclass
+class ActionModule:
+    """Siamese network I and the instruction embeddings ``prototypes[m, s]`` it compares against."""
+
+    net: ActionNet
+    prototypes: np.ndarray  # (M, S, dim) float32
+    threshold: float
+
+    @classmethod
+    def fit(cls, inst: Instructions, q: Queries, *, dim: int, margin: float, steps: int, batch: int, lr: float, seed: int,
+            max_seconds: float | None) -> tuple[ActionModule, list[float]]:  # fmt: skip
+        """Contrastive pairs (observation at a stage end or instruction image, instruction image of a
+        stage): a match when the observation shows that stage's action done (its ``action_label``,
+        or another instruction image of the same stage), a mismatch otherwise."""
+        m, s_count = inst.end.shape[:2]
+        ins = to_tensor(inst.end.reshape(m * s_count, *inst.end.shape[2:]))
+        ins_stage = np.tile(np.arange(s_count), m)
+        obs = to_tensor(q.frames[q.end])
+        net = seeded(seed, lambda: ActionNet(dim))
+        half = batch // 2
+
+        def step(rng: np.random.Generator) -> torch.Tensor:
+            # half: queries against an instruction of their stage (label) or of another stage (mismatch)
+            qi = rng.integers(0, len(q), size=half)
+            other = rng.random(half) < 0.3
+            st = np.where(other, (q.stage[qi] + rng.integers(1, max(s_count, 2), size=half)) % s_count, q.stage[qi])
+            same_q = q.action_label[qi] & ~other & (st == q.stage[qi])
+            ii = rng.integers(0, m, size=half) * s_count + st
+            # half: instruction against instruction (same stage close, different far)
+            a = rng.integers(0, m * s_count, size=batch - half)
+            b_stage = np.where(rng.random(batch - half) < 0.5, ins_stage[a], rng.integers(0, s_count, size=batch - half))
+            b = rng.integers(0, m, size=batch - half) * s_count + b_stage
+            x1 = torch.cat([obs[torch.as_tensor(qi)], ins[torch.as_tensor(a)]])
+            x2 = torch.cat([ins[torch.as_tensor(ii)], ins[torch.as_tensor(b)]])
+            same = torch.as_tensor(np.r_[same_q, ins_stage[a] == b_stage].astype(np.float32))
+            return contrastive(net(shift(x1, rng)), net(shift(x2, rng)), same, margin)
+
+        losses = train(net, step, steps, lr, seed, max_seconds)
+        module = cls(net, np.zeros((m, s_count, dim), np.float32), 0.0)
+        module.prototypes = _batched(net, ins).numpy().reshape(m, s_count, dim).astype(np.float32)
+        d = module.distance(q.frames[q.end], q.stage)
+        module.threshold = calibrate(d, q.action_label, higher_is_match=False)
+        return module, losses
+
+    def distance(self, frames: np.ndarray, stage: np.ndarray) -> np.ndarray:
+        """Distance of each frame's embedding to the nearest instruction image of its stage."""
+        z = _batched(self.net, to_tensor(frames)).numpy()
+        protos = self.prototypes[:, np.asarray(stage, np.int64)]  # (M, N, dim)
+        return np.linalg.norm(protos - z[None], axis=2).min(axis=0).astype(np.float64)
+
+    def judge(self, frames: np.ndarray, stage: np.ndarray) -> np.ndarray:
+        return self.distance(frames, stage) < self.threshold
+
+
+# ---------------------------------------------------------------------------------------------- change
+@dataclass
+class ChangeModule:
+    """Siamese network II, the workspace rows it reads, and the instruction changes ``prototypes[m, s]``."""
+
+    net: ChangeNet
+    prototypes: np.ndarray  # (M, S, dim) float32
+    threshold: float
+    top: int  # first image row of the workspace crop
+
+    def crop(self, frames: np.ndarray) -> torch.Tensor:
+        return to_tensor(np.asarray(frames)[:, self.top :])
+
+    @classmethod
+    def fit(cls, inst: Instructions, q: Queries, *, dim: int, margin: float, crop_top: float, steps: int, batch: int, lr: float,
+            seed: int, max_seconds: float | None) -> tuple[ChangeModule, list[float]]:  # fmt: skip
+        """Pairs (an instruction change of stage ``s``, an observed change): BCE on the comparator and the
+        contrastive loss on the two change embeddings; a match when the observed change is that stage's
+        (its ``change_label``), a mismatch for another stage's instruction change or a query labelled no.
+        Instruction changes of the same stage from two demonstrations are matches too."""
+        m, s_count = inst.end.shape[:2]
+        top = crop_rows(inst.end.shape[2], crop_top)
+        module = cls(seeded(seed, lambda: ChangeNet(dim)), np.zeros((m, s_count, dim), np.float32), 0.5, top)
+        net = module.net
+        flat = lambda a: a.reshape(m * s_count, *a.shape[2:])  # noqa: E731
+        i_start, i_end = module.crop(flat(inst.start)), module.crop(flat(inst.end))
+        ins_stage = np.tile(np.arange(s_count), m)
+        o_start, o_end = module.crop(q.frames[q.start]), module.crop(q.frames[q.end])
+        half = batch // 2
+
+        def step(rng: np.random.Generator) -> torch.Tensor:
+            qi = rng.integers(0, len(q), size=half)
+            other = rng.random(half) < 0.25
+            st = np.where(other, (q.stage[qi] + rng.integers(1, max(s_count, 2), size=half)) % s_count, q.stage[qi])
+            same_q = q.change_label[qi] & (st == q.stage[qi])
+            ii = rng.integers(0, m, size=half) * s_count + st
+            a = rng.integers(0, m * s_count, size=batch - half)
+            b_stage = np.where(rng.random(batch - half) < 0.5, ins_stage[a], rng.integers(0, s_count, size=batch - half))
+            b = rng.integers(0, m, size=batch - half) * s_count + b_stage
+            t = lambda arr, idx: arr[torch.as_tensor(idx)]  # noqa: E731
+            c_obs = net.embed(shift(torch.cat([t(o_start, qi), t(i_start, a)]), rng), shift(torch.cat([t(o_end, qi), t(i_end, a)]), rng))
+            c_ins = net.embed(shift(torch.cat([t(i_start, ii), t(i_start, b)]), rng), shift(torch.cat([t(i_end, ii), t(i_end, b)]), rng))
+            same = torch.as_tensor(np.r_[same_q, ins_stage[a] == b_stage].astype(np.float32))
+            bce = torch.nn.functional.binary_cross_entropy_with_logits(net.compare(c_ins, c_obs), same)
+            return bce + contrastive(c_ins, c_obs, same, margin)
+
+        losses = train(net, step, steps, lr, seed, max_seconds)
+        with torch.inference_mode():
+            module.prototypes = net.embed(i_start, i_end).numpy().reshape(m, s_count, dim).astype(np.float32)
+        p = module.probability(q.frames[q.start], q.frames[q.end], q.stage)
+        module.threshold = calibrate(p, q.change_label, higher_is_match=True)
+        return module, losses
+
+    def probability(self, start: np.ndarray, end: np.ndarray, stage: np.ndarray) -> np.ndarray:
+        """Mean comparator probability, over the stage's instruction changes, that the observed change is the same."""
+        stage = np.asarray(stage, np.int64)
+        if len(stage) == 0:
+            return np.zeros(0)
+        with torch.inference_mode():
+            c = self.net.embed(self.crop(start), self.crop(end))  # (N, dim)
+            protos = torch.as_tensor(self.prototypes[:, stage])  # (M, N, dim)
+            m = protos.shape[0]
+            logits = self.net.compare(protos.reshape(-1, protos.shape[-1]), c.repeat(m, 1)).reshape(m, -1)
+            return torch.sigmoid(logits).mean(0).numpy().astype(np.float64)
+
+    def judge(self, start: np.ndarray, end: np.ndarray, stage: np.ndarray) -> np.ndarray:
+        return self.probability(start, end, stage) > self.threshold

@@ -1,0 +1,137 @@
+"""Stage-end queries from recorded episodes: what BODA is trained on and judged on.
+
+A *query* is one moment BODA would be asked at: episode, stage ``s``, the stage's start frame, the frame
+it is asked at, and the truth (the simulator's ``stages_done[end, s]``, recorded with the episode). The
+same function makes them for training (a training set's episodes) and for evaluation (held-out ones):
+
+* expert episodes: every stage at its true end (``expert``), and half-way through it (``premature``);
+* mistake episodes: the stages before the failed one as for experts; the failed stage ``m`` (the first
+  one never done) and the later ones at the time the stage would have ended, which is not recorded for
+  a stage that failed, so it is estimated from the experts' median stage lengths (at 0.9, 1.0 and 1.2
+  of it: the planner may ask a little early or late). ``case`` is ``mistake:<mode>``;
+* random episodes: stage 0 at multiples of its median length (``random``).
+
+Training labels per module follow the mistake's role (:data:`~stagegym.wrappers.boda.config.MISTAKE_ROLES`):
+a right-action mistake is a match for the action module and a mismatch for the environment-change
+module; an outcome-the-wrong-way mistake the other way round; everything premature or random is a
+mismatch for both.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from stagegym.data import Dataset
+
+#: where in a failed stage's expected span a mistake episode is queried (fractions of the median length)
+MISTAKE_FRACTIONS = (0.9, 1.0, 1.2)
+
+
+@dataclass
+class Queries:
+    """Parallel arrays, one row per query; ``start``/``end`` index :attr:`frames` (all episodes' pixels)."""
+
+    frames: np.ndarray  # (N, H, W, 3) uint8
+    start: np.ndarray  # (Q,) int
+    end: np.ndarray  # (Q,) int
+    stage: np.ndarray  # (Q,) int
+    truth: np.ndarray  # (Q,) bool, the simulator's stages_done[end, stage]
+    action_label: np.ndarray  # (Q,) bool
+    change_label: np.ndarray  # (Q,) bool
+    case: np.ndarray  # (Q,) str
+    episode: np.ndarray  # (Q,) int, position of the episode in the dataset
+
+    def __len__(self) -> int:
+        return int(len(self.stage))
+
+    def select(self, mask: np.ndarray) -> Queries:
+        return Queries(self.frames, *(getattr(self, k)[mask] for k in ("start", "end", "stage", "truth", "action_label", "change_label", "case", "episode")))
+
+
+def stage_starts(ends: np.ndarray) -> np.ndarray:
+    """Start frame of each stage: the previous stage's end (0 for the first)."""
+    return np.r_[0, ends[:-1]].astype(np.int64)
+
+
+def median_stage_lengths(dataset: Dataset) -> np.ndarray:
+    """Median frames per stage over the successful expert episodes (>= 1)."""
+    lengths = [np.diff(np.r_[0, ep.stage_ends]) for ep in dataset.episodes if ep.kind == "expert" and ep.success]
+    if not lengths:
+        raise ValueError(f"BODA needs successful expert demonstrations to learn stage lengths from; the dataset has none ({dataset.summary()}).")
+    return np.maximum(np.median(np.stack(lengths), axis=0), 1.0)
+
+
+def build_queries(dataset: Dataset, lengths: np.ndarray, roles: dict[str, str] | None = None) -> Queries:
+    """Every query of ``dataset`` (see the module docstring); ``roles`` maps mistake modes to their role."""
+    roles = roles or {}
+    if any(ep.pixels is None for ep in dataset.episodes):
+        raise ValueError("BODA reads camera frames: record the demonstrations with pixels (the default of `stagegym demos collect`).")
+    offsets = np.r_[0, np.cumsum([ep.num_frames for ep in dataset.episodes])].astype(np.int64)
+    rows: list[tuple[int, int, int, bool, bool, bool, str, int]] = []
+    n_stages = dataset.meta.num_stages
+    for e, ep in enumerate(dataset.episodes):
+        last = ep.num_frames - 1
+        done = ep.stages_done
+        base = offsets[e]
+
+        def add(start: int, end: int, s: int, a: bool, c: bool, case: str) -> None:
+            start, end = int(min(max(start, 0), last)), int(min(max(end, 0), last))
+            rows.append((base + start, base + end, s, bool(done[end, s]), a, c, case, e))
+
+        ends = ep.stage_ends
+        starts = stage_starts(np.where(ends >= 0, ends, 0))
+        reached = int(np.sum(ends >= 0)) if (ends >= 0).all() else int(np.argmax(ends < 0))
+        kind = ep.kind
+        for s in range(reached):  # stages this episode completed, in order: the expert's case
+            add(starts[s], ends[s], s, True, True, "expert")
+            add(starts[s], (starts[s] + ends[s]) // 2, s, False, False, "premature")
+        if kind == "random":
+            for k in (1, 2, 3):
+                add(0, int(round(k * lengths[0])), 0, False, False, "random")
+        elif kind.startswith("mistake:") and reached < n_stages:
+            role = roles.get(kind.split(":", 1)[1], "none")
+            start = int(starts[reached]) if reached < len(starts) else 0
+            for s in range(reached, n_stages):
+                fractions = MISTAKE_FRACTIONS if s == reached else (1.0,)
+                for f in fractions:
+                    end = start + int(round(f * lengths[s]))
+                    if s == reached:
+                        add(start, end, s, role == "action", role == "outcome", kind)
+                    elif role == "action":  # the motions go on without the object: later stages too
+                        add(start, end, s, True, False, kind)
+                start += int(round(lengths[s]))
+                if start >= last:
+                    break
+    if not rows:
+        raise ValueError(f"no stage-end queries in the dataset ({dataset.summary()}).")
+    cols = list(zip(*rows))
+    frames = np.concatenate([ep.pixels for ep in dataset.episodes]).astype(np.uint8)
+    return Queries(
+        frames=frames,
+        start=np.asarray(cols[0], np.int64), end=np.asarray(cols[1], np.int64), stage=np.asarray(cols[2], np.int64),
+        truth=np.asarray(cols[3], bool), action_label=np.asarray(cols[4], bool), change_label=np.asarray(cols[5], bool),
+        case=np.asarray(cols[6]), episode=np.asarray(cols[7], np.int64),
+    )  # fmt: skip
+
+
+@dataclass
+class Instructions:
+    """Instruction images per demonstration and span: ``start[m, s]`` / ``end[m, s]`` are the images at
+    the start and end of stage ``s`` (the start of stage 0 is the demonstration's first frame)."""
+
+    start: np.ndarray  # (M, S, H, W, 3) uint8
+    end: np.ndarray  # (M, S, H, W, 3) uint8
+
+
+def instructions(dataset: Dataset, spans: int, jitter: float, seed: int) -> Instructions:
+    """The stage-end instruction images of the expert demonstrations at ``spans`` time spans
+    (:func:`stagegym.data.instruction_images`), each paired with its stage's start image."""
+    from stagegym.data import instruction_images
+
+    inst = instruction_images(dataset, spans=spans, jitter=jitter, seed=seed)
+    by_id = {ep.id: ep for ep in dataset.episodes}
+    first = np.stack([by_id[int(i)].pixels[0] for i in inst.episode])
+    start = np.concatenate([first[:, None], inst.images[:, :-1]], axis=1)
+    return Instructions(start=start.astype(np.uint8), end=inst.images.astype(np.uint8))
