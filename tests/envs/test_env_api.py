@@ -24,12 +24,13 @@ ALLOWED_WARNINGS = (
 
 def test_every_task_is_registered():
     assert sorted(stagegym.env_ids()) == [
-        "stagegym/KitAssembly-v0", "stagegym/PileLoading-v0", "stagegym/PushBall-v0", "stagegym/Tetris-v0"
+        "stagegym/ClothFold-v0", "stagegym/KitAssembly-v0", "stagegym/PileLoading-v0", "stagegym/PushBall-v0",
+        "stagegym/Tetris-v0",
     ]
     stages = {i: gym.make(i).unwrapped.task.num_stages for i in ENV_IDS}
     assert stages == {
         "stagegym/Tetris-v0": 4, "stagegym/KitAssembly-v0": 5, "stagegym/PushBall-v0": 3, "stagegym/PileLoading-v0": 3,
-        "stagegym/TemplateReach-v0": 2,
+        "stagegym/ClothFold-v0": 3, "stagegym/TemplateReach-v0": 2,
     }
 
 
@@ -89,7 +90,7 @@ def test_different_seeds_randomise_the_initial_state(env_id):
 
 
 #: a family kwarg that is not the default, per env (the ABB desk envs and the template take ``control``)
-FAMILY_KWARG = {"stagegym/PileLoading-v0": ("season", "winter")}
+FAMILY_KWARG = {"stagegym/PileLoading-v0": ("season", "winter"), "stagegym/ClothFold-v0": ("cloth", "untrained")}
 
 
 def test_pickle_round_trip(env_id):

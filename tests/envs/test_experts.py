@@ -13,6 +13,7 @@ MISTAKES = {
     "stagegym/KitAssembly-v0": ("let_go", "drop"),
     "stagegym/PushBall-v0": ("short", "knock"),
     "stagegym/PileLoading-v0": ("short", "dump", "raise_empty"),
+    "stagegym/ClothFold-v0": ("miss", "drop", "short", "stay"),
     "stagegym/TemplateReach-v0": ("stop_short",),
 }
 

@@ -1,0 +1,248 @@
+"""Cloth Fold: grab a corner of a cloth, fold it over onto the opposite corner, release and return home
+(the cloth-folding paper, 002)."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from stagegym.envs.experts import expert_args
+from stagegym.envs.nextage.cloth import SHEET_Z
+from stagegym.envs.nextage.robot import CAMERAS, HOME, NextageEnv
+from stagegym.envs.nextage.teleop import END, LEVELS, MANUAL, Teleop
+from stagegym.spec import Stage, TaskSpec
+
+FOLD_REACH = 0.2  #: a corner laid within this fraction of the cloth's diagonal of the opposite corner is folded
+LAID_Z = 0.03  #: a corner lower than this over the sheet lies on the table (or on the cloth), m
+HOME_TOL = 0.15  #: every arm joint within this of the home pose counts as home, rad
+ARC = 0.10  #: the carry's height half way over, m (the operator's own varies +-15 %)
+OPENED = 0.03  #: a hand opened at least this much (each finger, m) has let go
+
+#: the scripted operator's failure modes (the negatives reward models must reject)
+MISTAKES: dict[str, str] = {
+    "miss": "picks the grasp point 6 cm off the corner, off the cloth, then goes through the fold (the motion without the grab)",
+    "drop": "opens the hand halfway over: the corner falls back short of the fold",
+    "short": "lays the corner down halfway to the opposite one: a fold that does not reach",
+    "stay": "folds but never presses END: the hand stays on the cloth, the robot away from home",
+}
+#: the stage each mistake fails
+TARGETS: dict[str, int] = {"miss": 0, "drop": 1, "short": 1, "stay": 2}
+
+
+class ClothFoldEnv(NextageEnv):
+    """Cloth Fold with the Nextage Open: a diagonal fold of a cloth lying on the table.
+
+    The cloth (its type, size, colour, stiffness, pose) is drawn per episode from the trained or the held-out
+    cloth types (``cloth=``, see :mod:`stagegym.envs.nextage.cloth`).
+
+    ## Action, Observation
+    See :class:`~stagegym.envs.nextage.robot.NextageEnv`; the state observation adds the cloth's four corners
+    (world, m): 32 + 12 = 44 terms.
+
+    ## Reward
+    ``sparse``: +1 per stage completed. ``dense``: potential-based shaping on stage progress.
+
+    ## Stages
+    | # | name | done when |
+    |---|------|-----------|
+    | 0 | grab | a hand holds the cloth (both fingertips on it, pinch: attached) at least 2 cm above the table |
+    | 1 | fold | a corner lies (below 3 cm) within 0.2 diagonals of the opposite corner, and no hand holds the cloth |
+    | 2 | return | both hands open, every arm joint within 0.15 rad of the home pose, and the fold still holds (terminal) |
+
+    ## Info
+    Besides the ground truth of every env: ``grabbed`` and ``folded`` (the paper's performed behaviours: the
+    stage predicates of grab, latched once seen, and fold, now), ``area_ratio`` (the cloth's top-down area now
+    over its area at reset; a diagonal fold gives ~0.5) and ``area_changed`` (``1 - area_ratio``, the paper's
+    area changed rate), and ``command`` is absent: commands belong to demonstrations (``stagegym teleop``).
+
+    ## Version history
+    * v0: first release.
+    """
+
+    task = TaskSpec(
+        name="ClothFold",
+        robot="nextage_open",
+        stages=(
+            Stage("grab", "a hand holds the cloth at least 2 cm above the table"),
+            Stage("fold", "a corner laid within 0.2 cloth diagonals of the opposite corner, released"),
+            Stage("return", "hands open, arms within 0.15 rad of the home pose, the fold still in place"),
+        ),
+        max_episode_steps=250,
+        control_hz=10.0,
+        cameras=CAMERAS,
+        presentation_camera="front",
+        paper="cloth folding (002)",
+    )
+    task_obs_dim = 12
+    _area0: float = 1.0
+
+    def _reset_task(self, rng: np.random.Generator) -> None:
+        del rng
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        obs, info = super().reset(seed=seed, options=options)
+        self._area0 = self.cloth.footprint()
+        info.update(self._fold_info())
+        return obs, info
+
+    # ---------------------------------------------------------------- stages
+    def diagonal(self) -> float:
+        """The cloth's rest diagonal, m."""
+        return float(np.hypot(*self._draw[1:3]))
+
+    def fold_gap(self) -> float:
+        """The smallest top-down distance of a corner to its diagonally opposite corner, over the diagonal."""
+        c = self.cloth.corner_positions()
+        gaps = np.linalg.norm(c[:, :2] - c[::-1, :2], axis=1)
+        return float(gaps.min() / self.diagonal())
+
+    def folded(self) -> bool:
+        c = self.cloth.corner_positions()
+        gaps = np.linalg.norm(c[:, :2] - c[::-1, :2], axis=1) / self.diagonal()
+        laid = c[:, 2] <= SHEET_Z + LAID_Z
+        return bool(np.any((gaps <= FOLD_REACH) & laid)) and not (self.holding(0, 0.0) or self.holding(1, 0.0))
+
+    def at_home(self) -> bool:
+        q = self.motor_signals()
+        return bool(np.max(np.abs(q[:12] - HOME)) <= HOME_TOL and np.all(q[12:] >= OPENED))
+
+    def _stage_predicate(self, stage: int) -> bool:
+        if stage == 0:
+            return self.holding(0) or self.holding(1)
+        if stage == 1:
+            return self.folded()
+        return self.at_home() and self.folded() and not any(len(self.held_vertices(h)) for h in range(2))
+
+    def _stage_progress(self, stage: int) -> float:
+        if stage == 0:
+            corners = self.cloth.corner_positions()
+            reach = min(float(np.min(np.linalg.norm(corners - self.tcp(h), axis=1))) for h in range(2))
+            return 0.9 * max(0.0, 1.0 - reach / 0.4)
+        if stage == 1:
+            return max(0.0, 1.0 - self.fold_gap()) * 0.9
+        err = float(np.max(np.abs(self.motor_signals()[:12] - HOME)))
+        return max(0.0, 1.0 - err / 1.5) * 0.9
+
+    # ---------------------------------------------------------------- obs and info
+    def _task_obs(self) -> np.ndarray:
+        return self.cloth.corner_positions().ravel()
+
+    def _fold_info(self) -> dict[str, Any]:
+        ratio = self.cloth.footprint() / max(self._area0, 1e-9)
+        return {"grabbed": bool(self._stages_done[0]), "folded": self.folded(), "area_ratio": ratio, "area_changed": 1.0 - ratio}
+
+    def _info(self, completed: int, *, unstable: bool) -> dict[str, Any]:
+        info = super()._info(completed, unstable=unstable)
+        if self._area0 > 0:
+            info.update(self._fold_info())
+        return info
+
+    def _extra_state(self) -> np.ndarray:
+        return np.concatenate([super()._extra_state(), [self._area0]])
+
+    def _set_extra_state(self, extra: np.ndarray) -> None:
+        self._area0 = float(extra[-1])
+        super()._set_extra_state(extra[:-1])
+
+    # ---------------------------------------------------------------- expert
+    def expert(self, noise: float = 0.0, mistake: str | None = None, seed: int | None = None) -> FoldOperator:
+        std, rng = expert_args(self, noise, mistake, MISTAKES, seed)
+        return FoldOperator(self, noise=std, mistake=mistake, rng=rng)
+
+
+class FoldOperator:
+    """The scripted operator of Cloth Fold, at the three teleoperation levels.
+
+    automatic: picks the near corner (on the side of the hand that does it), grasp point aimed by eye (a few
+    mm off), fingers closing across the diagonal; manual: carries the corner over the cloth to the opposite
+    corner with an uneven hand (speed drawn per episode, a wobble, short pauses) and lays it down; END:
+    releases and returns home. :attr:`level` is the level of the last action (``LEVELS[level]``).
+    """
+
+    def __init__(self, env: ClothFoldEnv, noise: float, mistake: str | None, rng: np.random.Generator) -> None:
+        self.env, self.noise, self.mistake, self.rng = env, noise, mistake, rng
+        self.target_stage = TARGETS[mistake] if mistake is not None else None
+        self.teleop = Teleop(env)
+        corners = env.cloth.corner_positions()
+        near = np.argsort(corners[:, 0])[:2]  # the two corners nearest the robot
+        self.corner = int(near[rng.integers(2)])
+        self.opposite = 3 - self.corner
+        c = corners[self.corner]
+        # the hand on the side of the opposite corner: it reaches across the near side, where both arms
+        # reach, and lays the corner down on its own side, where it reaches furthest
+        self.hand = 0 if corners[self.opposite, 1] < 0 else 1
+        inward = corners[self.opposite, :2] - c[:2]
+        inward /= np.linalg.norm(inward)
+        self.point = c[:2] + inward * rng.uniform(0.006, 0.014) + rng.normal(0.0, 0.003, 2)
+        if mistake == "miss":
+            self.point = c[:2] - inward * 0.06
+        self.yaw = math.atan2(inward[1], inward[0]) + math.pi / 2
+        self.speed = rng.uniform(0.6, 1.0)
+        self.wobble = rng.uniform(0.0, 0.004)
+        self.arc = rng.uniform(0.85, 1.15)
+        self.pause = int(rng.integers(0, 4))
+        self.phase = "grab"
+        self.level = 0
+        self._steps = 0
+
+    def reset(self) -> None:
+        """Policies are reset after every env reset; an operator is made per episode (``env.expert()``)."""
+
+    def _target(self) -> np.ndarray:
+        c = self.env.cloth.corner_positions()
+        goal = c[self.opposite, :2] + (c[self.corner, :2] - c[self.opposite, :2]) * 0.08
+        if self.mistake == "short":
+            start = self.point
+            goal = start + (goal - start) * 0.5
+        return goal
+
+    def act(self, obs: Any = None) -> np.ndarray:
+        del obs
+        t, env = self.teleop, self.env
+        self._steps += 1
+        if self.phase == "grab":
+            action, done = t.auto(self.point, self.hand, self.yaw)
+            if done:
+                self.phase, self._wait = "carry", self.pause
+        elif self.phase == "carry":
+            if self._wait > 0:  # the operator takes over the mouse
+                self._wait -= 1
+                action = t.manual(np.zeros(3))
+            else:
+                # over the cloth in an arc: highest half way, low at both ends, so the part carried over never
+                # pulls on the part that stays (a straight, high carry drags the cloth's side corners in)
+                goal_xy = self._target()
+                span = max(float(np.linalg.norm(goal_xy - self.point)), 1e-9)
+                along = float(np.clip(np.dot(t.setpoint[:2] - self.point, goal_xy - self.point) / span**2, 0.0, 1.0))
+                ahead = min(1.0, along + 0.08 * self.speed)
+                xy = self.point + (goal_xy - self.point) * ahead + self.rng.normal(0.0, self.wobble, 2)
+                z = SHEET_Z + 0.015 + ARC * self.arc * math.sin(math.pi * ahead)
+                action = t.manual(np.array([*xy, z]) - t.setpoint)
+                if self.mistake == "drop" and along > 0.5:
+                    action = t.manual(np.zeros(3), close=False)
+                    self.phase = "end"
+                elif along > 0.97:
+                    self.phase = "lay"
+        elif self.phase == "lay":
+            goal = np.array([*self._target(), SHEET_Z + 0.012])
+            err = goal - t.setpoint
+            action = t.manual(err * min(1.0, 0.015 / max(float(np.linalg.norm(err)), 1e-9)))
+            if np.linalg.norm(env.tcp(t.hand) - goal) < 0.012 or err[2] > -0.002:
+                self.phase, self._wait = ("stay" if self.mistake == "stay" else "end"), 3
+        elif self.phase == "stay":  # lets go, and rests there
+            action = t.manual(np.zeros(3), close=False)
+        else:
+            action, _ = t.end()
+        self.level = t.level
+        if self.noise > 0:
+            action = np.clip(action + self.rng.normal(0.0, self.noise, action.shape), -1.0, 1.0).astype(np.float32)
+        return action
+
+    @property
+    def level_name(self) -> str:
+        return LEVELS[self.level]
+
+
+__all__ = ["ClothFoldEnv", "FoldOperator", "MISTAKES", "MANUAL", "END"]
