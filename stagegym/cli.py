@@ -55,16 +55,17 @@ def play(
     video: Path | None = typer.Option(None, help="Write an MP4 of the presentation camera here."),
     size: int = typer.Option(256, help="Video frame size (pixels, square)."),
     season: str | None = typer.Option(None, help="Season of the wheel-loader site: summer, autumn or winter (PileLoading)."),
+    cloth: str | None = typer.Option(None, help="Cloths of Cloth Fold: trained, untrained, all, or a type A-F (ClothFold)."),
 ) -> None:
     """Run one episode, print stage events as they happen, optionally record a video."""
     env_id = _check_env_id(env_id)
     if mistake is not None and not expert:
         raise typer.BadParameter("--mistake needs --expert.")
-    extra = {} if season is None else {"season": season}
+    extra = {k: v for k, v in (("season", season), ("cloth", cloth)) if v is not None}
     try:
         env = gym.make(env_id, render_mode="rgb_array" if video else None, render_width=size, render_height=size, **extra)
     except (TypeError, ValueError) as exc:  # a season for an env without seasons, or an unknown season
-        raise typer.BadParameter(f"--season: {exc}" if season is not None else str(exc)) from None
+        raise typer.BadParameter(f"--{next(iter(extra))}: {exc}" if extra else str(exc)) from None
     obs, info = env.reset(seed=seed)
     task = env.unwrapped.task
     try:
@@ -101,6 +102,50 @@ def play(
         imageio.mimwrite(video, np.stack(frames), fps=env.metadata["render_fps"], macro_block_size=1)
         console.print(f"video: {video} ({len(frames)} frames)")
     env.close()
+
+
+@app.command()
+def teleop(
+    env_id: str = typer.Argument("stagegym/ClothFold-v0", help="A task with teleoperation levels (ClothFold)."),
+    out: Path = typer.Option(..., help="The demonstrations file to write (HDF5, the `demos collect` format)."),
+    episodes: int = typer.Option(1, min=1, help="Demonstrations to record."),
+    seed: int = typer.Option(0, min=0, help="Seed of the first episode (one more per episode)."),
+    scripted: bool = typer.Option(False, "--scripted", help="The scripted operator plays the three levels (no display needed)."),
+    cloth: str = typer.Option("trained", help="Cloths: trained, untrained, all, or a type A-F."),
+    width: int = typer.Option(64, help="Head-camera image width in the demonstrations."),
+    height: int = typer.Option(64, help="Head-camera image height."),
+    overwrite: bool = typer.Option(False, help="Replace --out if it exists."),
+) -> None:
+    """Record demonstrations by teleoperation at the three command levels (automatic grasp, manual hand, END).
+
+    A person drives the robot in a window (pygame; keys shown in its title); --scripted records the scripted
+    operator instead. Episodes hold the head camera's images, the 14 motor signals in the state, the actions
+    and each action's command level (infos/command).
+    """
+    from stagegym.data.collect import collect
+    from stagegym.envs.nextage.teleop import HELP, Aborted, KeyboardOperator
+
+    env_id = _check_env_id(env_id)
+    operators: list[KeyboardOperator] = []
+
+    def person(env):
+        operators.append(KeyboardOperator(env))
+        return operators[-1]
+
+    if not scripted:
+        console.print(HELP)
+    try:
+        stats = collect(env_id, episodes, 0, out, seed=seed, width=width, height=height, noise=0.0, successful_only=False,
+                        env_kwargs={"cloth": cloth}, overwrite=overwrite, driver=None if scripted else person)  # fmt: skip
+    except (RuntimeError, ValueError, FileExistsError) as exc:
+        raise typer.BadParameter(str(exc)) from None
+    except Aborted:
+        console.print(f"stopped; the episodes finished before it are in {out}")
+        return
+    finally:
+        for op in operators:
+            op.close()
+    console.print(f"{stats.episodes} demonstrations in {stats.path} ({stats.frames} frames)")
 
 
 def main() -> None:  # pragma: no cover - console entry point

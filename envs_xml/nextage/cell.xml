@@ -84,8 +84,9 @@
             <geom name="head" class="link" type="box" pos="0.0 0 0.08" size="0.06 0.1 0.07"/>
             <geom name="eye_r" class="link" type="cylinder" pos="0.06 -0.07 0.095" size="0.018 0.004" zaxis="1 0 0" material="dark"/>
             <geom name="eye_l" class="link" type="cylinder" pos="0.06 0.07 0.095" size="0.018 0.004" zaxis="1 0 0" material="dark"/>
-            <!-- the head camera between CAMERA_HEAD_R/L (0.059959, -/+0.069754, 0.095), looking along +x -->
-            <camera name="head" pos="0.06 0 0.095" xyaxes="0 -1 0 0 0 1" fovy="52"/>
+            <!-- the head camera between CAMERA_HEAD_R/L (0.059959, -/+0.069754, 0.095), looking along +x and
+                 pitched down 0.25 rad in its mount as the published head-mount cameras are -->
+            <camera name="head" pos="0.06 0 0.095" xyaxes="0 -1 0 0.2474 0 0.9689" fovy="52"/>
           </body>
         </body>
 

@@ -83,6 +83,7 @@ def collect(
     on_episode: Callable[[int, Episode], None] | None = None,
     format: str = "hdf5",
     minari_id: str | None = None,
+    driver: Callable[[Any], Any] | None = None,
 ) -> CollectStats:
     """Record ``episodes`` expert episodes and ``negatives`` negative episodes of ``env_id`` to ``out`` (HDF5),
     or as a Minari dataset (``format="minari"``).
@@ -111,6 +112,8 @@ def collect(
         on_episode: called with ``(position, episode)`` after each episode is written and flushed.
         format: ``"hdf5"`` (one file) or ``"minari"`` (a folder Minari opens, :mod:`stagegym.data.minari_io`).
         minari_id: the Minari dataset id (default ``stagegym/<Task>/<expert|mixed>-v0``).
+        driver: makes each demonstration's demonstrator from the unwrapped env instead of its scripted expert
+            (``stagegym teleop``: a person at the keyboard); negatives still come from the scripted expert.
     """
     import stagegym  # noqa: F401  (registers the ids)
 
@@ -175,7 +178,8 @@ def collect(
             while True:
                 ep_seed = next_seed
                 next_seed += 1
-                ep = _record(env, kind, ep_seed, position, noise if kind == "expert" else mistake_noise, max_steps)
+                ep = _record(env, kind, ep_seed, position, noise if kind == "expert" else mistake_noise, max_steps,
+                             driver=driver if kind == "expert" else None)  # fmt: skip
                 if kind != "expert" or ep.success or not successful_only:
                     break
                 expert_failures += 1
@@ -288,11 +292,17 @@ def _observation(obs: Any, base: Any, pixels: bool, depth: bool) -> tuple[np.nda
 
 
 def _record(
-    env: gym.Env, kind: str, seed: int, position: int, noise: float, max_steps: int, *, pixels: bool = True, depth: bool = True
+    env: gym.Env, kind: str, seed: int, position: int, noise: float, max_steps: int, *, pixels: bool = True, depth: bool = True,
+    driver: Callable[[Any], Any] | None = None,
 ) -> Episode:
+    """One episode of ``kind``; ``driver(env)`` makes the demonstrator instead of the scripted expert (a person
+    at the keyboard: ``stagegym teleop``), after the reset."""
     obs, info = env.reset(seed=seed)
     base = env.unwrapped
-    if kind == "random":
+    if driver is not None:
+        expert = driver(base)
+        policy = expert.act
+    elif kind == "random":
         rng = np.random.default_rng(seed)
         low, high = env.action_space.low, env.action_space.high
         policy = lambda _obs: rng.uniform(low, high).astype(np.float32)  # noqa: E731
@@ -301,7 +311,9 @@ def _record(
         expert = base.expert(noise=noise, mistake=mistake, seed=seed)
         policy = expert.act
     cols: dict[str, list] = {k: [] for k in ("pixels", "depth", "state", "stage", "terminal", "stages_done", "potential")}
-    steps: dict[str, list] = {k: [] for k in ("actions", "rewards", "terminations", "truncations", "stage_completed")}
+    steps: dict[str, list] = {k: [] for k in ("actions", "rewards", "terminations", "truncations", "stage_completed", "commands")}
+    # a demonstrator with teleoperation levels (Cloth Fold's operator) says which level each action came from
+    levels = None if kind == "random" and driver is None else getattr(expert, "level", None)
 
     def keep(o, inf) -> None:
         image, dep, state = _observation(o, base, pixels, depth)
@@ -322,6 +334,8 @@ def _record(
         steps["terminations"].append(terminated)
         steps["truncations"].append(truncated)
         steps["stage_completed"].append(info["stage_completed"])
+        if levels is not None:
+            steps["commands"].append(expert.level)
         keep(obs, info)
         if terminated or truncated:
             break
@@ -345,6 +359,7 @@ def _record(
         stage_completed=np.asarray(steps["stage_completed"], dtype=np.int64),
         stages_done=np.stack(cols["stages_done"]).astype(bool),
         potential=np.asarray(cols["potential"], dtype=np.float64),
+        commands=np.asarray(steps["commands"], dtype=np.int64) if levels is not None else None,
     )
 
 

@@ -20,6 +20,9 @@ Layout (``FORMAT = "stagegym-demos"``, ``FORMAT_VERSION = 1``)::
         infos/stages_done     (T+1, num_stages) bool
         infos/potential       (T+1,) float32           the simulator's potential Phi at that observation
                                                        (optional: files recorded before it lack it)
+        infos/command         (T,) int8                the teleoperation level of each action, where the
+                                                       demonstrator has levels (Cloth Fold: 0 automatic,
+                                                       1 manual, 2 END); absent otherwise
 
 Inside an episode group the names are Minari's (``observations`` with one dataset per key of a Dict
 observation, ``actions``, ``rewards``, ``terminations``, ``truncations``, ``infos``), so a reader
@@ -171,6 +174,8 @@ class Episode:
     stages_done: np.ndarray
     noise: float = 0.0
     potential: np.ndarray | None = None
+    #: the teleoperation level of each action (demonstrators with command levels only), else None
+    commands: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         t = len(self.actions)
@@ -181,7 +186,10 @@ class Episode:
         for name, arr in per_obs.items():
             if len(arr) != t + 1:
                 raise DatasetError(f"episode {self.id}: {name} has {len(arr)} entries, expected {t + 1} (one per observation).")
-        for name, arr in (("rewards", self.rewards), ("terminations", self.terminations), ("truncations", self.truncations), ("stage_completed", self.stage_completed)):
+        per_step = {"rewards": self.rewards, "terminations": self.terminations, "truncations": self.truncations, "stage_completed": self.stage_completed}
+        if self.commands is not None:
+            per_step["commands"] = self.commands
+        for name, arr in per_step.items():
             if len(arr) != t:
                 raise DatasetError(f"episode {self.id}: {name} has {len(arr)} entries, expected {t} (one per action).")
 
@@ -429,6 +437,8 @@ class DatasetWriter:
         infos.create_dataset("stages_done", data=ep.stages_done.astype(bool))
         if ep.potential is not None:
             infos.create_dataset("potential", data=ep.potential.astype(np.float32))
+        if ep.commands is not None:
+            infos.create_dataset("command", data=ep.commands.astype(np.int8))
         self.num_episodes += 1
         self.total_steps += ep.num_steps
         self._file.attrs["num_episodes"] = self.num_episodes
@@ -559,4 +569,5 @@ def _read_episode(g, load_state: bool) -> Episode:
         stage_completed=infos["stage_completed"][()].astype(np.int64),
         stages_done=infos["stages_done"][()].astype(bool),
         potential=infos["potential"][()].astype(np.float64) if "potential" in infos else None,
+        commands=infos["command"][()].astype(np.int64) if "command" in infos else None,
     )

@@ -194,6 +194,8 @@ class MinariWriter:
         }
         if ep.potential is not None:
             infos["potential"] = ep.potential.astype(np.float64)
+        if ep.commands is not None:  # per observation in Minari's infos: -1 at the reset, as stage_completed
+            infos["command"] = np.concatenate([[-1], ep.commands]).astype(np.int64)
         buffer = EpisodeBuffer(
             id=self.num_episodes, seed=int(ep.seed), observations=observations, actions=ep.actions.astype(np.float32),
             rewards=ep.rewards.astype(np.float64).tolist(), terminations=ep.terminations.astype(bool).tolist(),
@@ -293,6 +295,7 @@ def _episode(data: Any, attrs: dict[str, Any], load_state: bool, where: Path) ->
         stage_completed=np.asarray(infos["stage_completed"], dtype=np.int64)[1:],
         stages_done=np.asarray(infos["stages_done"], dtype=bool),
         potential=np.asarray(infos["potential"], dtype=np.float64) if "potential" in infos else None,
+        commands=np.asarray(infos["command"], dtype=np.int64)[1:] if "command" in infos else None,
     )
 
 

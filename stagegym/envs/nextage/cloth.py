@@ -100,6 +100,9 @@ class Cloth:
         self.corners = np.array([0, GRID - 1, nv - GRID, nv - 1])  # (-,-), (-,+), (+,-), (+,+) in grid coordinates
         edges = model.flex_edge[model.flex_edgeadr[f] : model.flex_edgeadr[f] + model.flex_edgenum[f]]
         self.edges = edges.copy()
+        i, j = np.meshgrid(np.arange(GRID - 1), np.arange(GRID - 1), indexing="ij")
+        q = (i * GRID + j).ravel()  # each grid cell's first vertex: the cell is (q, q+1, q+GRID+1, q+GRID)
+        self.triangles = np.concatenate([np.stack([q, q + 1, q + GRID + 1], 1), np.stack([q, q + GRID + 1, q + GRID], 1)])
         self.eq = int(np.flatnonzero((model.eq_type == mujoco.mjtEq.mjEQ_FLEX) & (model.eq_obj1id == f))[0])
         self.mat = model.flex_matid[f]
 
@@ -156,19 +159,23 @@ class Cloth:
         return self.data.xpos[self.vert_bodies[self.corners]]
 
     def footprint(self, cell: float = 0.01) -> float:
-        """The cloth's area seen from above, m^2: the union of its triangles' top-down projections, counted on a
-        ``cell``-metre grid (a fold halves it; the segmentation render of the top camera gives the same
-        number within its pixel size, see the tests)."""
-        v = self.vertices()[:, :2]
-        n = GRID
-        i, j = np.meshgrid(np.arange(n - 1), np.arange(n - 1), indexing="ij")
-        a = (i * n + j).ravel()
-        quads = np.stack([a, a + 1, a + n + 1, a + n], axis=1)  # each grid cell as a quad
-        # sample each quad densely enough for the cell size (bilinear), and count the cells hit
-        k = max(2, int(math.ceil(np.max(np.linalg.norm(v[quads[:, 2]] - v[quads[:, 0]], axis=1)) / cell * 2)) + 1)
-        u = np.linspace(0.0, 1.0, k)
-        uu, vv = np.meshgrid(u, u, indexing="ij")
-        w = np.stack([(1 - uu) * (1 - vv), uu * (1 - vv), uu * vv, (1 - uu) * vv], axis=-1).reshape(-1, 4)
-        pts = np.einsum("sk,qkd->qsd", w, v[quads]).reshape(-1, 2)
-        cells = np.unique(np.floor(pts / cell).astype(np.int64) @ np.array([1, 1 << 20]))
-        return float(len(cells) * cell * cell)
+        """The cloth's area seen from above, m^2: its triangles' top-down projections rasterised on a ``cell``-metre
+        grid, a cell counting when its centre is inside one (as a renderer counts pixels; the tests check it
+        against the top camera's segmentation render). A fold halves it."""
+        v = self.vertices()[:, :2] / cell - 0.5  # cell centres fall on integer coordinates
+        tri = v[self.triangles]  # (n, 3, 2)
+        lo = np.floor(tri.min(axis=1)).astype(np.int64) + 1
+        hi = np.floor(tri.max(axis=1)).astype(np.int64)
+        k = int(max(1, (hi - lo).max() + 1))
+        off = np.stack(np.meshgrid(np.arange(k), np.arange(k), indexing="ij"), axis=-1).reshape(-1, 2)
+        pts = lo[:, None, :] + off[None]  # (n, k^2, 2) candidate cell centres per triangle
+        a, b, c = tri[:, 0, None], tri[:, 1, None], tri[:, 2, None]
+
+        def side(p0: np.ndarray, p1: np.ndarray) -> np.ndarray:
+            return (p1[..., 0] - p0[..., 0]) * (pts[..., 1] - p0[..., 1]) - (p1[..., 1] - p0[..., 1]) * (pts[..., 0] - p0[..., 0])
+
+        s0, s1, s2 = side(a, b), side(b, c), side(c, a)
+        inside = ((s0 >= 0) & (s1 >= 0) & (s2 >= 0)) | ((s0 <= 0) & (s1 <= 0) & (s2 <= 0))
+        inside &= (pts <= hi[:, None, :]).all(axis=-1)
+        hit = pts[inside]
+        return float(len(np.unique(hit[:, 0] * (1 << 21) + hit[:, 1])) * cell * cell)

@@ -148,8 +148,7 @@ class ClothFoldEnv(NextageEnv):
 
     # ---------------------------------------------------------------- expert
     def expert(self, noise: float = 0.0, mistake: str | None = None, seed: int | None = None) -> FoldOperator:
-        std, rng = expert_args(self, noise, mistake, MISTAKES, seed)
-        return FoldOperator(self, noise=std, mistake=mistake, rng=rng)
+        return self.Expert(self, noise=noise, mistake=mistake, seed=seed)
 
 
 class FoldOperator:
@@ -161,8 +160,12 @@ class FoldOperator:
     releases and returns home. :attr:`level` is the level of the last action (``LEVELS[level]``).
     """
 
-    def __init__(self, env: ClothFoldEnv, noise: float, mistake: str | None, rng: np.random.Generator) -> None:
-        self.env, self.noise, self.mistake, self.rng = env, noise, mistake, rng
+    MISTAKES = MISTAKES
+
+    def __init__(self, env: ClothFoldEnv, noise: float = 0.0, mistake: str | None = None, seed: int | None = None) -> None:
+        self.noise, self.rng = expert_args(env, noise, mistake, self.MISTAKES, seed)
+        self.env, self.mistake = env, mistake
+        rng = self.rng
         self.target_stage = TARGETS[mistake] if mistake is not None else None
         self.teleop = Teleop(env)
         corners = env.cloth.corner_positions()
@@ -244,5 +247,7 @@ class FoldOperator:
     def level_name(self) -> str:
         return LEVELS[self.level]
 
+
+ClothFoldEnv.Expert = FoldOperator
 
 __all__ = ["ClothFoldEnv", "FoldOperator", "MISTAKES", "MANUAL", "END"]

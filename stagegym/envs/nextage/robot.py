@@ -18,7 +18,7 @@ ARM_JOINTS: tuple[str, ...] = tuple(f"{side}ARM_JOINT{k}" for side in "RL" for k
 #: the init pose (rad) of each arm's six joints: forearm forward, hand pointing down at the table
 HOME_R = np.array([0.0, -0.35, -1.75, 0.0, 0.55, 0.0])
 HOME = np.concatenate([HOME_R, HOME_R * np.array([-1, 1, 1, -1, 1, -1])])
-HEAD_TILT = 0.85  #: head tilted down at the table, rad
+HEAD_TILT = 0.92  #: head tilted down at the table, rad (with the camera's mount pitch, 67 deg down)
 OPEN = 0.045  #: each finger's opening at a fully open hand, m
 MAX_DELTA = 0.12  #: largest change of a joint target per control step (1.2 rad/s at 10 Hz), rad
 GRASPS: tuple[str, ...] = ("friction", "pinch")
@@ -74,6 +74,7 @@ class NextageEnv(StageEnv):
         self._hand = np.array([m.body(f"{s}_hand").id for s in ARMS])
         self._pads = [{m.geom(f"{s}_pad_a").id, m.geom(f"{s}_pad_b").id} for s in ARMS]
         self._pinch = np.array([m.equality(f"{s}_pinch").id for s in ARMS])
+        m.eq_data[self._pinch, 3:6] = 0.0  # the anchor on the vertex is its centre (set here, never per grasp)
         self._draw = np.zeros(DRAW_SIZE)
         self._attached = np.full(2, -1)  # pinch grasp: the vertex each hand holds (index into the cloth), or -1
 
@@ -167,7 +168,6 @@ class NextageEnv(StageEnv):
         m.eq_obj2id[e] = body
         rot = d.xmat[self._hand[hand]].reshape(3, 3)
         m.eq_data[e, 0:3] = rot.T @ (d.xpos[body] - d.xpos[self._hand[hand]])
-        m.eq_data[e, 3:6] = 0.0
         d.eq_active[e] = 1
         self._attached[hand] = vertex
 

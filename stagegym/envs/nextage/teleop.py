@@ -138,3 +138,108 @@ class Teleop:
         aim = tcp + err * min(1.0, 0.035 / norm) if norm > 1e-9 else goal
         targets = env.ik_targets(self.hand, aim, self.yaw)
         return env.action_for(targets, self._grip())
+
+
+# ---------------------------------------------------------------------- the keyboard (a person at the robot)
+#: manual-level keys: each held key moves the fingertips this way (world axes; the robot faces +x)
+KEYS: dict[str, tuple[float, float, float]] = {
+    "up": (1, 0, 0), "down": (-1, 0, 0), "left": (0, 1, 0), "right": (0, -1, 0), "r": (0, 0, 1), "f": (0, 0, -1),
+    "w": (1, 0, 0), "s": (-1, 0, 0), "a": (0, 1, 0), "d": (0, -1, 0),
+}
+HELP = ("click the top view: grasp there (automatic) | arrows or WASD: move the hand, R/F: up/down, "
+        "SPACE: open/close (manual) | ENTER: END (release, go home) | ESC: stop (finished episodes are kept)")
+
+
+def manual_command(pressed: set[str], speed: float = MANUAL_STEP) -> np.ndarray:
+    """The fingertip move (m) of one manual step for the keys held down (names as pygame's ``key.name``)."""
+    move = np.zeros(3)
+    for key in pressed:
+        move += KEYS.get(key, (0.0, 0.0, 0.0))
+    norm = float(np.linalg.norm(move))
+    return move * (speed / norm) if norm > 0 else move
+
+
+def top_view_point(env: Any, u: float, v: float) -> np.ndarray:
+    """The table point (x, y) under pixel ``(u, v)`` (fractions of the width and height, from the top left) of
+    the orthographic ``top`` camera."""
+    m, d = env.model, env.data
+    cam = m.camera("top").id
+    extent = float(m.cam_fovy[cam])  # an orthographic camera's fovy is its height in metres
+    rot = d.cam_xmat[cam].reshape(3, 3)
+    p = d.cam_xpos[cam] + rot[:, 0] * (u - 0.5) * extent + rot[:, 1] * (0.5 - v) * extent
+    return p[:2].copy()
+
+
+class Aborted(Exception):
+    """The person at the keyboard stopped the session (ESC, or closed the window)."""
+
+
+class KeyboardOperator:
+    """A person teleoperating through a pygame window (``stagegym teleop``): the head camera's view (the
+    paper's first-person display) beside the top view, the three command levels on the keys of :data:`HELP`.
+
+    Acts like a scripted expert (``act(obs)``, :attr:`level`), so its episodes are recorded by the same
+    recorder as the scripted operator's. Needs pygame (``pip install stagegym[teleop]``) and a display.
+    """
+
+    def __init__(self, env: Any, size: int = 336) -> None:
+        try:
+            import pygame
+        except ImportError as exc:  # pragma: no cover - depends on the install
+            raise RuntimeError("keyboard teleoperation needs pygame: pip install 'stagegym[teleop]' (or use --scripted).") from exc
+        from stagegym.sim.render import CameraRenderer
+
+        self.pg, self.env, self.size = pygame, env, size
+        pygame.init()
+        try:
+            self.screen = pygame.display.set_mode((2 * size, size))
+        except pygame.error as exc:  # pragma: no cover - depends on the machine
+            raise RuntimeError(f"no display for the teleoperation window ({exc}); use --scripted on a headless machine.") from exc
+        pygame.display.set_caption("stagegym teleop: " + HELP)
+        self.views = [CameraRenderer(env.model, cam, size, size, fast=True) for cam in ("head", "top")]
+        self.teleop = Teleop(env)
+        self.level, self.point, self.closed = AUTO, None, False
+
+    def reset(self) -> None:
+        """Nothing to forget: the operator is made per episode."""
+
+    def act(self, obs: Any = None) -> np.ndarray:
+        del obs
+        pg, t, env = self.pg, self.teleop, self.env
+        pressed: set[str] = set()
+        for event in pg.event.get():
+            if event.type == pg.QUIT or (event.type == pg.KEYDOWN and event.key == pg.K_ESCAPE):
+                raise Aborted
+            if event.type == pg.MOUSEBUTTONDOWN and self.point is None and event.pos[0] >= self.size:
+                self.point = top_view_point(env, (event.pos[0] - self.size) / self.size, event.pos[1] / self.size)
+            if event.type == pg.KEYDOWN and event.key == pg.K_SPACE:
+                self.closed = not self.closed
+            if event.type == pg.KEYDOWN and event.key == pg.K_RETURN:
+                self.level = END
+        held = pg.key.get_pressed()
+        pressed = {name for name in KEYS if held[pg.key.key_code(name)]}
+        if self.level == END:
+            action, _ = t.end()
+        elif self.point is not None and self.level == AUTO:
+            hand = 0 if self.point[1] < 0 else 1
+            action, done = t.auto(self.point, hand, math.pi / 2)
+            if done:
+                self.level, self.closed = MANUAL, True
+        elif self.level == MANUAL:
+            action = t.manual(manual_command(pressed), close=self.closed)
+        else:  # waiting for the grasp point
+            action = t.manual(np.zeros(3))
+        self._draw()
+        return action
+
+    def _draw(self) -> None:
+        pg = self.pg
+        for k, view in enumerate(self.views):
+            image = view.rgb(self.env.data)
+            self.screen.blit(pg.surfarray.make_surface(image.swapaxes(0, 1)), (k * self.size, 0))
+        pg.display.flip()
+
+    def close(self) -> None:
+        for view in self.views:
+            view.close()
+        self.pg.quit()

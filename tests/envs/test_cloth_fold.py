@@ -1,0 +1,144 @@
+"""Cloth Fold on the Nextage Open: cloth types and their draws, the area measure, grasps, state, demonstrations."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+import pytest
+
+from stagegym.data import load
+from stagegym.data.collect import collect
+from stagegym.envs.nextage.cloth import TRAINED, TYPES, UNTRAINED
+from stagegym.envs.nextage.cloth_fold import ClothFoldEnv
+from stagegym.envs.nextage.teleop import AUTO, END, MANUAL
+
+ENV_ID = "stagegym/ClothFold-v0"
+
+
+def run_operator(env: ClothFoldEnv, seed: int, until: str | None = None, mistake: str | None = None, steps: int = 250):
+    """Reset with ``seed`` and let the scripted operator act until its phase is ``until`` (or the episode ends)."""
+    obs, info = env.reset(seed=seed)
+    op = env.expert(mistake=mistake)
+    actions = []
+    for _ in range(steps):
+        if until is not None and op.phase == until:
+            break
+        a = op.act(obs)
+        actions.append(a)
+        obs, _, term, trunc, info = env.step(a)
+        if term or trunc:
+            break
+    return op, info, actions
+
+
+def top_view_cloth_area(env: ClothFoldEnv, size: int = 240) -> float:
+    """The cloth's area from a segmentation render of the orthographic top camera (m^2)."""
+    m = env.model
+    renderer = mujoco.Renderer(m, size, size)
+    renderer.enable_segmentation_rendering()
+    only_cloth = mujoco.MjvOption()
+    only_cloth.geomgroup[:] = 0  # the arms over the table would hide part of it; flexes stay drawn
+    renderer.update_scene(env.data, camera="top", scene_option=only_cloth)
+    seg = renderer.render()
+    renderer.close()
+    extent = float(m.cam_fovy[m.camera("top").id])  # an orthographic camera's fovy is its height in metres
+    cloth = seg[..., 1] == int(mujoco.mjtObj.mjOBJ_FLEX)
+    return float(cloth.sum()) * (extent / size) ** 2
+
+
+def test_trained_and_untrained_cloths_never_mix_and_take_their_size():
+    seen = {}
+    for cloth in ("trained", "untrained"):
+        env = ClothFoldEnv(cloth=cloth)
+        kinds = set()
+        for seed in range(12):
+            env.reset(seed=seed)
+            draw = env._draw
+            kinds.add(TYPES[int(draw[0])].name)
+            c = env.cloth.corner_positions()
+            # grid order (-,-), (-,+), (+,-), (+,+): the first edge runs along the cloth's y size, the second along x
+            assert np.linalg.norm(c[1] - c[0]) == pytest.approx(draw[2], abs=2e-3)
+            assert np.linalg.norm(c[2] - c[0]) == pytest.approx(draw[1], abs=2e-3)
+        seen[cloth] = kinds
+    assert seen["trained"] <= set(TRAINED) and len(seen["trained"]) >= 2
+    assert seen["untrained"] <= set(UNTRAINED) and len(seen["untrained"]) >= 2
+
+
+def test_footprint_matches_the_top_camera_segmentation_before_and_after_a_fold():
+    env = ClothFoldEnv()
+    env.reset(seed=3)
+    flat = env.cloth.footprint()
+    assert flat == pytest.approx(float(np.prod(env._draw[1:3])), rel=0.06)
+    assert flat == pytest.approx(top_view_cloth_area(env), rel=0.06)
+    _, info, _ = run_operator(env, 3)
+    assert info["is_success"]
+    folded = env.cloth.footprint()
+    assert folded == pytest.approx(top_view_cloth_area(env), rel=0.1)
+    assert info["area_ratio"] == pytest.approx(folded / flat)
+    assert 0.2 < info["area_ratio"] < 0.7 and info["area_changed"] == pytest.approx(1 - info["area_ratio"])
+
+
+def test_pinch_holds_the_corner_and_lets_go_at_the_end():
+    env = ClothFoldEnv()
+    op, info, _ = run_operator(env, 1, until="carry")
+    assert info["stage"] == 1 and info["grabbed"]
+    held, corner = env._attached[op.hand], env.cloth.corners[op.corner]
+    assert held >= 0 and np.abs(np.divmod(held, 11) - np.array(np.divmod(corner, 11))).max() <= 1  # the corner or a neighbour
+    assert env.holding(op.hand)
+    _, info, _ = run_operator(env, 1)
+    assert info["is_success"] and (env._attached == -1).all() and not env.holding(0) and not env.holding(1)
+
+
+def test_bad_cloth_and_grasp_are_refused_with_the_choices():
+    with pytest.raises(ValueError, match="cloth='Z' is not one of .*'trained'.*'untrained'"):
+        ClothFoldEnv(cloth="Z")
+    with pytest.raises(ValueError, match=r"grasp='glue' is not one of \('friction', 'pinch'\)"):
+        ClothFoldEnv(grasp="glue")
+
+
+def test_state_restores_the_cloth_and_the_grasp_in_another_env():
+    """A state mid-carry (cloth type, rest lengths, the pinched vertex) continues bit for bit in an env
+    that was playing another cloth."""
+    a = ClothFoldEnv(cloth="untrained")
+    op, _, _ = run_operator(a, 2, until="carry")
+    for _ in range(4):
+        a.step(op.act(None))
+    state = a.get_state()
+    b = ClothFoldEnv(cloth="untrained")
+    b.reset(seed=9)
+    b.set_state(state)
+    assert np.array_equal(b.model.flexedge_length0, a.model.flexedge_length0)
+    assert np.array_equal(b.model.eq_obj2id, a.model.eq_obj2id)
+    rng = np.random.default_rng(0)
+    for _ in range(8):
+        action = rng.uniform(-0.3, 0.3, 14).astype(np.float32)
+        action[12:] = 1.0  # keep holding
+        oa, ra, *_ , ia = a.step(action)
+        ob, rb, *_ , ib = b.step(action)
+        assert np.array_equal(oa, ob) and ra == rb and ia["area_ratio"] == ib["area_ratio"]
+
+
+def test_demonstrations_record_the_teleoperation_levels(tmp_path):
+    out = tmp_path / "fold.h5"
+    collect(ENV_ID, episodes=1, negatives=0, out=out, width=32, height=32, noise=0.0, progress=False)
+    ep = load(out)[0]
+    assert ep.success and ep.commands is not None and len(ep.commands) == ep.num_steps
+    levels = ep.commands.tolist()
+    assert levels[0] == AUTO and levels[-1] == END and MANUAL in levels
+    assert levels == sorted(levels)  # automatic, then manual, then END, never back
+    assert ep.state.shape[1] == 44 and ep.pixels.shape[1:] == (32, 32, 3)
+
+
+def test_head_camera_sees_the_cloth_and_the_hands():
+    env = ClothFoldEnv()
+    env.reset(seed=0)
+    renderer = mujoco.Renderer(env.model, 64, 64)
+    renderer.enable_segmentation_rendering()
+    renderer.update_scene(env.data, camera="head")
+    seg = renderer.render()
+    renderer.close()
+    cloth = seg[..., 1] == int(mujoco.mjtObj.mjOBJ_FLEX)
+    hands = np.isin(seg[..., 0], [env.model.geom(f"{s}_palm").id for s in "rl"]) & (seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM))
+    assert cloth.mean() > 0.1  # the first-person view looks down at the cloth on the table
+    assert hands.any()
