@@ -1,0 +1,263 @@
+"""Teleop-replay: DCAE + TDNN online generation, eq. 1 blending, the stateless reward state, safe model files."""
+
+from __future__ import annotations
+
+import json
+import zipfile
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from stagegym.contracts import Budget, copy_state, states_equal, tile_state
+from stagegym.data import record_rollouts
+from stagegym.wrappers.base import load_reward_plugin, reward_observation
+from stagegym.wrappers.model_file import ModelFileError
+from stagegym.wrappers.teleop import TeleopConfig, TeleopModel, TeleopPolicy, TeleopReplay, blend, command_action
+from stagegym.wrappers.teleop import train
+from stagegym.wrappers.teleop.agent import TeleopReplayAgent
+from tests.wrappers.test_stage_terminal import ScrambleInfo
+
+ENV = "stagegym/ClothFold-v0"
+TINY = dict(size=32, channels=(4, 8), hidden=16, features=4, window=3, tdnn_middle=8, dcae_steps=200, tdnn_steps=200, dcae_batch=16, tdnn_batch=32, lr=3e-3)
+
+
+def make_env(**kw):
+    return gym.make(ENV, obs_mode="pixels+state", **kw)
+
+
+@pytest.fixture(scope="module")
+def ds():
+    return record_rollouts(make_env, 2, seed=7000)
+
+
+@pytest.fixture(scope="module")
+def model(ds):
+    return TeleopModel(TeleopConfig(**TINY)).fit(ds)
+
+
+@pytest.fixture(scope="module")
+def saved(model, tmp_path_factory):
+    path = tmp_path_factory.mktemp("teleop") / "teleop.zip"
+    model.save(path)
+    return path
+
+
+def _obs(ep, idx):
+    return {"pixels": ep.pixels[idx], "state": ep.state[idx]}
+
+
+# ------------------------------------------------------------------ the model
+def test_score_shapes_and_state_batch(model, ds):
+    ep, c = ds[0], model.config
+    state = model.init_state(3)
+    assert state["window"].shape == (3, c.window, c.features + 14) and not state["started"].any()
+    out, new = model.score(_obs(ep, [0, 1, 2]), state)
+    assert out.reward.shape == (3,) and out.potential.shape == (3,)
+    assert out.extras["command"].shape == (3, 14) and np.isfinite(out.extras["command"]).all()
+    assert new["window"].shape == state["window"].shape and new["started"].all()
+    assert not state["started"].any() and np.isnan(state["predicted"]).all()  # the input state is untouched
+    np.testing.assert_array_equal(out.reward, 0.0)  # a fresh episode has nothing to imitate yet, nor a potential to change
+    assert ((0 <= out.potential) & (out.potential <= 1)).all()
+
+
+def test_window_slides_and_the_last_motion_is_copied(model, ds):
+    ep = ds[0]
+    seen = []
+
+    class Recorder(torch.nn.Module):
+        def __init__(self, net):
+            super().__init__()
+            self.net = net
+
+        def forward(self, x):
+            seen.append(x.clone().numpy())
+            return self.net(x)
+
+    m = TeleopModel(model.config)
+    m.__dict__.update({k: v for k, v in model.__dict__.items() if k != "tdnn"})
+    m.tdnn = Recorder(model.tdnn)
+    _, s1 = m.score(_obs(ep, [0]), m.init_state(1))
+    row0 = m.rows(_obs(ep, [0]))[0]
+    np.testing.assert_allclose(s1["window"][0], np.tile(row0, (m.config.window, 1)), atol=1e-6)  # reset: the first row repeated
+    _, s2 = m.score(_obs(ep, [5]), s1)
+    row5 = m.rows(_obs(ep, [5]))[0]
+    np.testing.assert_array_equal(s2["window"][0, :-1], s1["window"][0, 1:])  # slid by one
+    np.testing.assert_allclose(s2["window"][0, -1], row5, atol=1e-6)  # the newest row is the observation's
+    inp = seen[-1][0]
+    np.testing.assert_array_equal(inp[:-1], s2["window"][0, 1:])  # the TDNN's input: the window slid once more ...
+    np.testing.assert_array_equal(inp[-1], s2["window"][0, -1])  # ... its new row a copy of the last executed motion
+    # the command is the TDNN's newest output row, in physical units
+    with torch.no_grad():
+        expected = model.tdnn(torch.as_tensor(inp[None])).numpy()[0, -1]
+    np.testing.assert_allclose(s2["predicted"][0], expected, atol=1e-6)
+    np.testing.assert_allclose(m.motors(s2["predicted"])[0], expected[-14:] * m.std[-14:] + m.mean[-14:], rtol=1e-5)
+
+
+def test_speedup_predicts_twice_per_step(model, ds):
+    c = TeleopConfig(**{**TINY, "stride": 2, "predictions": 2})
+    m = TeleopModel(c)
+    m.__dict__.update({k: v for k, v in model.__dict__.items() if k != "config"})
+    window = m.slide(np.zeros((1, c.window, c.row), np.float32), m.rows(_obs(ds[0], [0])), np.zeros(1, bool))
+    first = m.predict(window)
+    nxt, after = m.generate(window)
+    np.testing.assert_allclose(after[0, -1], first[0])  # the first prediction was slid in ...
+    np.testing.assert_allclose(nxt, m.predict(after))  # ... and the second one is executed
+    spans = [slice(0, 9)]
+    wins = train.windows(np.arange(9, dtype=np.float32)[:, None].repeat(c.row, 1), spans, c)
+    assert wins.shape == (5 + 4, c.window, c.row)  # offsets 0 and 1 of the subsampled sequence
+    np.testing.assert_array_equal(wins[c.window - 1, :, 0], [0, 2, 4][: c.window])  # rows two steps apart
+
+
+def test_trained_networks_beat_untrained_ones(model, ds):
+    seq = train.sequences(ds, model.config)
+    fresh = TeleopModel(model.config)
+    images = train.to_tensor(seq.frames)
+    with torch.no_grad():
+        trained_err = float(((model.dcae(images) - images) ** 2).mean())
+        fresh_err = float(((fresh.dcae(images) - images) ** 2).mean())
+    assert trained_err < 0.7 * fresh_err
+    # the TDNN predicts the demonstrated next motion better than an untrained one
+    rows = model.reference
+    wins = torch.as_tensor(train.windows(rows, seq.spans(), model.config))
+    with torch.no_grad():
+        errs = [float(((net(train.copied_forward(wins))[:, -1] - wins[:, -1]) ** 2).mean()) for net in (model.tdnn, fresh.tdnn)]
+    assert errs[0] < 0.5 * errs[1]
+
+
+def test_colour_jitter_keeps_range_and_changes_colours():
+    gen = torch.Generator().manual_seed(0)
+    images = torch.rand(16, 3, 8, 8)
+    out = train.jitter(images, 1.0, gen)
+    assert out.shape == images.shape and out.min() >= 0 and out.max() <= 1
+    assert not torch.allclose(out, images)
+    assert torch.equal(train.jitter(images, 0.0, gen), images)
+
+
+# ------------------------------------------------------------------ blending and the wrapper
+def test_blend_is_equation_one():
+    out, pred = np.array([1.0, -1.0, 0.5]), np.array([-0.5, 0.5, 0.5])
+    np.testing.assert_allclose(blend(out, pred, 0.3), 0.3 * out + 0.7 * pred, rtol=1e-6)
+    np.testing.assert_allclose(blend(out, pred, 0.0), pred)
+    np.testing.assert_allclose(blend(out, pred, 1.0), out)
+
+
+def test_wrapper_executes_the_blend(model, ds):
+    env = TeleopReplay(make_env(), model, P=0.25)
+    obs, _ = env.reset(seed=ds[0].seed)
+    outside = np.full(14, 0.4, np.float32)
+    expected_pred = env.predicted_action()
+    _, r, _, _, info = env.step(outside)
+    np.testing.assert_allclose(info["predicted_action"], expected_pred)
+    np.testing.assert_allclose(info["executed_action"], np.clip(0.25 * outside + 0.75 * expected_pred, -1, 1), atol=1e-6)
+    assert np.isfinite(r) and "reward_imitation" in info and "reward_progress" in info and "env_reward" in info
+    with pytest.raises(ValueError, match="shape"):
+        env.step(np.zeros(3, np.float32))
+    with pytest.raises(ValueError, match="P is the outside signal"):
+        TeleopReplay(make_env(), model, P=1.5)
+    env.close()
+
+
+def test_command_action_reaches_the_commanded_joints(model):
+    env = make_env()
+    env.reset(seed=3)
+    base = env.unwrapped
+    cmd = np.concatenate([base.arm_targets() + 0.05, [0.0, 0.045]])
+    action = command_action(env, cmd)
+    np.testing.assert_allclose(action[:12], 0.05 / 0.12, rtol=1e-5)
+    np.testing.assert_allclose(action[12:], [1.0, -1.0], atol=1e-6)  # closed, open
+    env.close()
+
+
+def test_planner_copies_leave_the_live_episode_unchanged(model, ds):
+    env = TeleopReplay(make_env(), model, P=0.5)
+    obs, _ = env.reset(seed=ds[0].seed)
+    obs, *_ = env.step(np.zeros(14, np.float32))
+    snap = env.get_state()
+    live = copy_state(env.reward_state)
+    batch = {k: np.repeat(v, 4, axis=0) for k, v in reward_observation(model, obs, env).items()}
+    model.score(batch, tile_state(env.reward_state, 4))  # a planner scoring 4 candidates
+    assert states_equal(env.reward_state, live)
+    a = np.full(14, 0.2, np.float32)
+    first = env.step(a)
+    env.set_state(snap)
+    again = env.step(a)
+    assert first[1] == again[1]
+    np.testing.assert_array_equal(first[4]["executed_action"], again[4]["executed_action"])
+    np.testing.assert_array_equal(first[0]["state"], again[0]["state"])
+    env.close()
+
+
+def test_wrapper_is_blind_to_ground_truth_info(model, ds):
+    ep = ds[0]
+    runs = []
+    for env in (TeleopReplay(make_env(), model, P=0.5), TeleopReplay(ScrambleInfo(make_env(), seed=1), model, P=0.5)):
+        env.reset(seed=ep.seed)
+        runs.append([env.step(a)[1:] for a in ep.actions[:8]])
+        env.close()
+    np.testing.assert_array_equal([s[0] for s in runs[0]], [s[0] for s in runs[1]])
+    assert [s[3]["stage"] for s in runs[1]] != ep.stage[1:9].tolist()  # the scrambled info reached the wrapper
+
+
+# ------------------------------------------------------------------ files, plugin, agent
+def test_save_load_round_trip_and_plugin(model, saved, ds):
+    loaded = TeleopModel.load(saved)
+    obs = _obs(ds[0], [0, 3])
+    a, sa = model.score(obs, model.init_state(2))
+    b, sb = loaded.score(obs, loaded.init_state(2))
+    np.testing.assert_allclose(a.extras["command"], b.extras["command"], atol=1e-6)
+    assert states_equal(sa, sb) or np.allclose(sa["window"], sb["window"], atol=1e-6)
+    assert loaded.train_seeds == ds.seed_ranges
+    plugin = load_reward_plugin("teleop-replay")
+    assert plugin.required_env_kwargs(model_path=str(saved)) == {"width": 64, "height": 64, "camera": "head"}
+    env = plugin.wrap(make_env(), model_path=str(saved))
+    assert isinstance(env, TeleopReplay) and env.P == 1.0
+    env.close()
+
+
+def test_corrupt_or_mismatched_files_give_clear_errors(saved, tmp_path):
+    with pytest.raises(FileNotFoundError, match="rewards fit teleop-replay"):
+        TeleopModel.load(tmp_path / "missing.zip")
+    data = saved.read_bytes()
+    truncated = tmp_path / "truncated.zip"
+    truncated.write_bytes(data[: len(data) // 2])
+    with pytest.raises(ModelFileError, match="not a stagegym-teleop-replay file"):
+        TeleopModel.load(truncated)
+    with zipfile.ZipFile(saved) as z:
+        doc, blob = json.loads(z.read("model.json")), z.read("arrays.safetensors")
+
+    def rewrite(name, doc=doc, blob=blob):
+        path = tmp_path / name
+        with zipfile.ZipFile(path, "w") as z:
+            z.writestr("model.json", json.dumps(doc))
+            z.writestr("arrays.safetensors", blob)
+        return path
+
+    with pytest.raises(ModelFileError, match="window"):
+        TeleopModel.load(rewrite("bad_window.zip", doc={**doc, "config": {**doc["config"], "window": 0}}))
+    with pytest.raises(ModelFileError, match="do not fit the settings"):
+        TeleopModel.load(rewrite("other_shape.zip", doc={**doc, "config": {**doc["config"], "hidden": 17}}))
+    with pytest.raises(ModelFileError, match="reference.rows"):
+        TeleopModel.load(rewrite("rows.zip", doc={**doc, "reference_rows": doc["reference_rows"] + 1}))
+    with pytest.raises(ModelFileError, match="arrays.safetensors is damaged"):
+        TeleopModel.load(rewrite("blob.zip", blob=blob[:100]))
+    with pytest.raises(ModelFileError, match="not 'stagegym-teleop-replay'"):
+        TeleopModel.load(rewrite("foreign.zip", doc={**doc, "format": "stagegym-tcn-reward"}))
+
+
+def test_agent_learns_and_acts(ds, saved):
+    agent = TeleopReplayAgent(model_path=str(saved))
+    agent.learn(make_env, budget=Budget(), seed=0)
+    env = make_env()
+    obs, _ = env.reset(seed=11)
+    policy = agent.policy(env)
+    policy.reset()
+    assert isinstance(policy, TeleopPolicy)
+    for _ in range(3):
+        action = policy(obs)
+        assert action.shape == (14,) and action.dtype == np.float32 and np.all(np.abs(action) <= 1)
+        obs, *_ = env.step(action)
+    env.close()
+    with pytest.raises(TypeError, match="unknown arguments"):
+        TeleopReplayAgent(windows=3)
