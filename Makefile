@@ -32,6 +32,7 @@ demo: $(VENV)/.stamp
 	$(BIN)/stagegym play stagegym/KitAssembly-v0 --expert --seed 0 --video out/kit_assembly.mp4
 	$(BIN)/stagegym play stagegym/PushBall-v0 --expert --seed 0 --video out/push_ball.mp4
 	$(BIN)/stagegym play stagegym/PileLoading-v0 --expert --seed 0 --season winter --video out/pile_loading.mp4
+	$(BIN)/stagegym play stagegym/ClothFold-v0 --expert --seed 0 --cloth untrained --video out/cloth_fold.mp4
 
 test: $(VENV)/.stamp
 	$(BIN)/python -m pytest $(PYTEST_ARGS)

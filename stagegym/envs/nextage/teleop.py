@@ -29,7 +29,7 @@ from stagegym.envs.nextage.robot import HOME, MAX_DELTA
 AUTO, MANUAL, END = 0, 1, 2
 LEVELS: tuple[str, ...] = ("automatic", "manual", "end")
 HOVER = 0.07  #: height above the sheet a hand travels at, m
-PINCH_Z = 0.007  #: fingertip centre height over the sheet when closing: the round tips sweep the cloth's vertices, m
+PINCH_Z = 0.004  #: fingertip centre height over the sheet when closing: the round tips sweep in at the cloth's level, m
 CLEAR = 0.12  #: height over the sheet a hand leaving the cloth rises to, m
 MANUAL_STEP = 0.02  #: the largest fingertip move of one manual command, m per step (0.2 m/s)
 
