@@ -142,3 +142,16 @@ def test_head_camera_sees_the_cloth_and_the_hands():
     hands = np.isin(seg[..., 0], [env.model.geom(f"{s}_palm").id for s in "rl"]) & (seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM))
     assert cloth.mean() > 0.1  # the first-person view looks down at the cloth on the table
     assert hands.any()
+
+
+def test_friction_grasp_lifts_the_cloth_by_contact_alone():
+    env = ClothFoldEnv(grasp="friction")
+    op, info, _ = run_operator(env, 2, until="carry")
+    assert info["grabbed"] and (env._attached == -1).all()  # no attachment: the fingertips' friction holds it
+    held = env.held_vertices(op.hand)
+    assert len(held) >= 2 and env.cloth.vertices()[held, 2].max() > 0.84 + 0.02
+    # the fingertips touch the cloth in this mode only
+    pads = {env.model.geom(f"{s}_pad_{p}").id for s in "rl" for p in "ab"}
+    assert all(env.model.geom_contype[g] == 4 for g in pads)
+    pinch = ClothFoldEnv()
+    assert all(pinch.model.geom_contype[g] == 0 for g in pads)

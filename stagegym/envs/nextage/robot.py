@@ -238,16 +238,17 @@ class NextageEnv(StageEnv):
         if self.grasp == "pinch":
             k = int(self._attached[hand])
             return np.array([k] if k >= 0 else [], dtype=int)
-        d, pads, cloth = self.data, self._pads[hand], self.cloth
-        pad_ids = sorted(pads)
+        d, cloth = self.data, self.cloth
+        con = d.contact
+        geom, flex, vert, elem = con.geom, con.flex, con.vert, con.elem  # (ncon, 2) arrays
         touched: list[set[int]] = [set(), set()]
-        for c in d.contact[: d.ncon]:
+        for k, pad in enumerate(sorted(self._pads[hand])):
             for side in (0, 1):
-                pad, other = int(c.geom[side]), 1 - side
-                if pad in pads and c.flex[other] == cloth.flex:
+                rows = np.flatnonzero((geom[:, side] == pad) & (flex[:, 1 - side] == cloth.flex))
+                for r in rows:
                     # a flex contact names a vertex, or an element (a triangle): then its three vertices
-                    verts = [int(c.vert[other])] if c.vert[other] >= 0 else cloth.element(int(c.elem[other]))
-                    touched[pad_ids.index(pad)].update(verts)
+                    v = int(vert[r, 1 - side])
+                    touched[k].update([v] if v >= 0 else cloth.element(int(elem[r, 1 - side])))
         # both tips on the cloth (on one vertex, or each on its side of a thin fold): it is held between them
         both = touched[0] | touched[1] if touched[0] and touched[1] else set()
         return np.array(sorted(both), dtype=int)
