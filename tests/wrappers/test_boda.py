@@ -25,7 +25,7 @@ from tests.wrappers.test_stage_terminal import ScrambleInfo
 
 torch.set_num_threads(1)
 ENV = "stagegym/PushBall-v0"
-TINY = {"classifier_steps": 40, "action_steps": 40, "change_steps": 80, "batch": 16, "spans": 2, "dim": 8}
+TINY = {"classifier_steps": 60, "action_steps": 80, "change_steps": 80, "batch": 16, "spans": 2, "dim": 8}
 
 
 @pytest.fixture(scope="module")
@@ -122,7 +122,7 @@ def test_calibrate_takes_the_middle_of_the_best_range():
 # ------------------------------------------------------------------ the model
 def test_fit_learns_and_ablations_differ(model, ds):
     for name, losses in model.losses.items():
-        assert len(losses) >= 40 and np.mean(losses[-10:]) < np.mean(losses[:10]), name
+        assert len(losses) >= 60 and np.mean(losses[-20:]) < np.mean(losses[:20]), name
     q = model.queries(ds)
     start, end = q.frames[q.start], q.frames[q.end]
     a = model.judge(start, end, q.stage, ("action",))

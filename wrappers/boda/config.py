@@ -47,6 +47,12 @@ class BODAConfig:
         crop_top: the environment-change module sees rows ``crop_top * H`` to ``H`` only: the desk
             below the back wall (see the package docstring for why a crop and not a mask).
         classifier_steps, action_steps, change_steps: optimiser steps of each network; batch, lr.
+        calibration: share of each episode kind kept out of training to calibrate the two modules'
+            thresholds on (0: calibrate on the training episodes).
+        classifier_target: what ``C_s`` learns: ``progress`` (default): the progress through stage ``s``,
+            0 at its start to 1 at its end (and after), a soft label for the BCE, so that the planner's
+            reward rises as the robot nears the stage end; ``done``: the simulator's binary stage record
+            (flat until the very end: CEM planning on it did not reach Push a Ball's start pose in 200 steps).
         classifier_kinds: episode kinds the stage classifiers learn from (experts and random, not the
             mistake modes: those are BODA's job, and a classifier that rejects them too hides it).
         mistake_roles: overrides of :data:`MISTAKE_ROLES`, ``{mode: "action" | "outcome" | "none"}``.
@@ -56,7 +62,7 @@ class BODAConfig:
     """
 
     variant: str = "boda"
-    alpha: float = 0.8
+    alpha: float = 0.9
     reward: str = "potential"
     gamma: float = 0.99
     bonus: float = 1.0
@@ -65,9 +71,11 @@ class BODAConfig:
     dim: int = 32
     margin: float = 1.0
     crop_top: float = 0.3
-    classifier_steps: int = 400
-    action_steps: int = 400
-    change_steps: int = 500
+    classifier_steps: int = 600
+    action_steps: int = 500
+    change_steps: int = 600
+    calibration: float = 0.25
+    classifier_target: str = "progress"
     batch: int = 64
     lr: float = 2e-3
     classifier_kinds: list[str] = field(default_factory=lambda: ["expert", "random"])
@@ -98,6 +106,10 @@ class BODAConfig:
         for name in ("dim", "classifier_steps", "action_steps", "change_steps", "batch"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"BODAConfig.{name} must be >= 1; got {getattr(self, name)!r}.")
+        if self.classifier_target not in ("progress", "done"):
+            raise ValueError(f"BODAConfig.classifier_target={self.classifier_target!r} must be 'progress' or 'done'.")
+        if not 0.0 <= self.calibration < 1.0:
+            raise ValueError(f"BODAConfig.calibration={self.calibration!r} must be in [0, 1).")
         if not self.lr > 0 or not self.margin > 0:
             raise ValueError(f"BODAConfig needs lr > 0 and margin > 0; got {self.lr}, {self.margin}.")
         bad = {k: v for k, v in self.mistake_roles.items() if v not in ("action", "outcome", "none")}

@@ -15,7 +15,7 @@ from stagegym.contracts import RewardModel, RewardOutput, RewardState
 from stagegym.wrappers.boda import machine
 from stagegym.wrappers.boda.config import BODAConfig
 from stagegym.wrappers.boda.modules import ActionModule, ChangeModule, StageClassifiers
-from stagegym.wrappers.boda.samples import Queries, build_queries, instructions, median_stage_lengths
+from stagegym.wrappers.boda.samples import Queries, build_queries, instructions, median_stage_lengths, progress_targets
 from stagegym.wrappers.model_file import FittedOn
 
 
@@ -125,22 +125,24 @@ class BODAReward(RewardModel):
         meta = ds.meta
         lengths = median_stage_lengths(ds)
         roles = {k.split(":", 1)[1]: cfg.role(k.split(":", 1)[1]) for k in ds.kinds() if k.startswith("mistake:")}
-        queries = build_queries(ds, lengths, roles)
-        inst = instructions(ds, cfg.spans, cfg.jitter, cfg.seed)
+        train_ds, calib_ds = calibration_split(ds, cfg.calibration, cfg.seed)
+        queries = build_queries(train_ds, lengths, roles, training=True)
+        calib = build_queries(calib_ds, lengths, roles, training=True)
+        inst = instructions(train_ds, cfg.spans, cfg.jitter, cfg.seed)
         common = {"batch": cfg.batch, "lr": cfg.lr, "seed": cfg.seed, "max_seconds": cfg.max_seconds}
         with _threads(cfg.threads):
             t0 = time.perf_counter()
-            keep = [ep for ep in ds.episodes if ep.kind in cfg.classifier_kinds]
+            keep = [ep for ep in train_ds.episodes if ep.kind in cfg.classifier_kinds]
             if not keep:
                 raise ValueError(f"no episodes of kinds {cfg.classifier_kinds} to fit the stage classifiers on ({ds.summary()}).")
             frames = np.concatenate([ep.pixels for ep in keep])
-            done = np.concatenate([ep.stages_done for ep in keep])
+            done = np.concatenate([progress_targets(ep) if cfg.classifier_target == "progress" else ep.stages_done for ep in keep])
             self.classifiers, self.losses["classifiers"] = StageClassifiers.fit(frames, done, steps=cfg.classifier_steps, **common)
             t1 = time.perf_counter()
-            self.action, self.losses["action"] = ActionModule.fit(inst, queries, dim=cfg.dim, margin=cfg.margin, steps=cfg.action_steps, **common)
+            self.action, self.losses["action"] = ActionModule.fit(inst, queries, calib, dim=cfg.dim, margin=cfg.margin, steps=cfg.action_steps, **common)
             t2 = time.perf_counter()
             self.change, self.losses["change"] = ChangeModule.fit(
-                inst, queries, dim=cfg.dim, margin=cfg.margin, crop_top=cfg.crop_top, steps=cfg.change_steps, **common
+                inst, queries, calib, dim=cfg.dim, margin=cfg.margin, crop_top=cfg.crop_top, steps=cfg.change_steps, **common
             )
             t3 = time.perf_counter()
         self.fit_seconds = {"classifiers": t1 - t0, "action": t2 - t1, "change": t3 - t2}
@@ -169,6 +171,21 @@ class BODAReward(RewardModel):
         from stagegym.wrappers.boda.files import load_model
 
         return load_model(cls, path)
+
+
+def calibration_split(ds: Any, share: float, seed: int) -> tuple[Any, Any]:
+    """``(training, calibration)`` episodes: ``share`` of each kind (at least one, if the kind has two or
+    more) goes to calibration; with ``share == 0`` both are the whole set."""
+    if share <= 0:
+        return ds, ds
+    rng = np.random.default_rng(seed)
+    calib: list[int] = []
+    for kind in sorted(ds.kinds()):
+        ids = [i for i, ep in enumerate(ds.episodes) if ep.kind == kind]
+        n = min(max(int(round(share * len(ids))), 1), len(ids) - 1)
+        calib += rng.choice(ids, size=n, replace=False).tolist() if n > 0 else []
+    train = [i for i in range(len(ds.episodes)) if i not in set(calib)]
+    return ds.select(train), ds.select(sorted(calib))
 
 
 class _threads:

@@ -2,8 +2,10 @@
 and the environment-change module (Siamese network II). Each is a network plus the few numbers it is
 judged with; :mod:`.files` stores them, :mod:`.model` composes them.
 
-Decision rules (both thresholds are calibrated on the training queries, at the middle of the range of
-thresholds with the best F1, so a perfectly separated training set does not put them on its edge):
+Decision rules (both thresholds are calibrated on the queries of calibration episodes the networks were
+not trained on, at the middle of the range of thresholds with the best F1: thresholds calibrated on the
+training queries sit on the edge of what the networks memorised, and held-out recall fell as the
+training set grew):
 
 * action: the distance of the observation's embedding to the *nearest* instruction image of the stage
   (instructions differ in where the objects are) is below ``threshold``;
@@ -57,15 +59,20 @@ class StageClassifiers:
 
     @classmethod
     def fit(cls, frames: np.ndarray, done: np.ndarray, *, steps: int, batch: int, lr: float, seed: int, max_seconds: float | None) -> tuple[StageClassifiers, list[float]]:
-        """Multi-label BCE on ``done[t, s]`` (the stage record of the training frames)."""
+        """Multi-label BCE on ``done[t, s]`` (the stage record of the training frames), positives weighted
+        by each stage's negative/positive ratio (capped at 30)."""
         x = to_tensor(frames)
         y = torch.as_tensor(np.asarray(done, np.float32))
         net = seeded(seed, lambda: StageNet(y.shape[1]))
         n = len(x)
 
+        # stage ends are rare frames (a few per episode for the last stages): weigh positives up to balance
+        pos = y.sum(0).clamp(min=1.0)
+        pos_weight = ((n - pos) / pos).clamp(1.0, 30.0)
+
         def step(rng: np.random.Generator) -> torch.Tensor:
             idx = torch.as_tensor(rng.integers(0, n, size=batch))
-            return torch.nn.functional.binary_cross_entropy_with_logits(net(shift(x[idx], rng)), y[idx])
+            return torch.nn.functional.binary_cross_entropy_with_logits(net(shift(x[idx], rng)), y[idx], pos_weight=pos_weight)
 
         losses = train(net, step, steps, lr, seed, max_seconds)
         return cls(net), losses
@@ -84,8 +91,8 @@ class ActionModule:
     threshold: float
 
     @classmethod
-    def fit(cls, inst: Instructions, q: Queries, *, dim: int, margin: float, steps: int, batch: int, lr: float, seed: int,
-            max_seconds: float | None) -> tuple[ActionModule, list[float]]:  # fmt: skip
+    def fit(cls, inst: Instructions, q: Queries, calib: Queries, *, dim: int, margin: float, steps: int, batch: int, lr: float,
+            seed: int, max_seconds: float | None) -> tuple[ActionModule, list[float]]:  # fmt: skip
         """Contrastive pairs (observation at a stage end or instruction image, instruction image of a
         stage): a match when the observation shows that stage's action done (its ``action_label``,
         or another instruction image of the same stage), a mismatch otherwise."""
@@ -115,8 +122,8 @@ class ActionModule:
         losses = train(net, step, steps, lr, seed, max_seconds)
         module = cls(net, np.zeros((m, s_count, dim), np.float32), 0.0)
         module.prototypes = _batched(net, ins).numpy().reshape(m, s_count, dim).astype(np.float32)
-        d = module.distance(q.frames[q.end], q.stage)
-        module.threshold = calibrate(d, q.action_label, higher_is_match=False)
+        d = module.distance(calib.frames[calib.end], calib.stage)
+        module.threshold = calibrate(d, calib.action_label, higher_is_match=False)
         return module, losses
 
     def distance(self, frames: np.ndarray, stage: np.ndarray) -> np.ndarray:
@@ -143,8 +150,8 @@ class ChangeModule:
         return to_tensor(np.asarray(frames)[:, self.top :])
 
     @classmethod
-    def fit(cls, inst: Instructions, q: Queries, *, dim: int, margin: float, crop_top: float, steps: int, batch: int, lr: float,
-            seed: int, max_seconds: float | None) -> tuple[ChangeModule, list[float]]:  # fmt: skip
+    def fit(cls, inst: Instructions, q: Queries, calib: Queries, *, dim: int, margin: float, crop_top: float, steps: int, batch: int,
+            lr: float, seed: int, max_seconds: float | None) -> tuple[ChangeModule, list[float]]:  # fmt: skip
         """Pairs (an instruction change of stage ``s``, an observed change): BCE on the comparator and the
         contrastive loss on the two change embeddings; a match when the observed change is that stage's
         (its ``change_label``), a mismatch for another stage's instruction change or a query labelled no.
@@ -178,8 +185,8 @@ class ChangeModule:
         losses = train(net, step, steps, lr, seed, max_seconds)
         with torch.inference_mode():
             module.prototypes = net.embed(i_start, i_end).numpy().reshape(m, s_count, dim).astype(np.float32)
-        p = module.probability(q.frames[q.start], q.frames[q.end], q.stage)
-        module.threshold = calibrate(p, q.change_label, higher_is_match=True)
+        p = module.probability(calib.frames[calib.start], calib.frames[calib.end], calib.stage)
+        module.threshold = calibrate(p, calib.change_label, higher_is_match=True)
         return module, losses
 
     def probability(self, start: np.ndarray, end: np.ndarray, stage: np.ndarray) -> np.ndarray:

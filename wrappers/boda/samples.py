@@ -63,8 +63,12 @@ def median_stage_lengths(dataset: Dataset) -> np.ndarray:
     return np.maximum(np.median(np.stack(lengths), axis=0), 1.0)
 
 
-def build_queries(dataset: Dataset, lengths: np.ndarray, roles: dict[str, str] | None = None) -> Queries:
-    """Every query of ``dataset`` (see the module docstring); ``roles`` maps mistake modes to their role."""
+def build_queries(dataset: Dataset, lengths: np.ndarray, roles: dict[str, str] | None = None, *, training: bool = False) -> Queries:
+    """Every query of ``dataset`` (see the module docstring); ``roles`` maps mistake modes to their role.
+
+    ``training`` adds, for each expert stage, the two frames after its end (still the end's action and
+    outcome) and premature frames at a quarter and three quarters of the stage, so the thresholds are
+    learned from more than one frame per stage end."""
     roles = roles or {}
     if any(ep.pixels is None for ep in dataset.episodes):
         raise ValueError("BODA reads camera frames: record the demonstrations with pixels (the default of `stagegym demos collect`).")
@@ -87,6 +91,15 @@ def build_queries(dataset: Dataset, lengths: np.ndarray, roles: dict[str, str] |
         for s in range(reached):  # stages this episode completed, in order: the expert's case
             add(starts[s], ends[s], s, True, True, "expert")
             add(starts[s], (starts[s] + ends[s]) // 2, s, False, False, "premature")
+            if training:
+                nxt = ends[s + 1] if s + 1 < len(ends) and ends[s + 1] >= 0 else last + 1
+                for after in (1, 2):
+                    if ends[s] + after < nxt:
+                        add(starts[s], ends[s] + after, s, True, True, "expert")
+                for f in (0.25, 0.75):
+                    mid = int(starts[s] + f * (ends[s] - starts[s]))
+                    if mid < ends[s]:
+                        add(starts[s], mid, s, False, False, "premature")
         if kind == "random":
             for k in (1, 2, 3):
                 add(0, int(round(k * lengths[0])), 0, False, False, "random")
@@ -135,3 +148,14 @@ def instructions(dataset: Dataset, spans: int, jitter: float, seed: int) -> Inst
     first = np.stack([by_id[int(i)].pixels[0] for i in inst.episode])
     start = np.concatenate([first[:, None], inst.images[:, :-1]], axis=1)
     return Instructions(start=start.astype(np.uint8), end=inst.images.astype(np.uint8))
+
+
+def progress_targets(ep) -> np.ndarray:
+    """``(T, S)`` targets of the stage classifiers for one episode: for each stage the progress through
+    it, 0 at its start, rising linearly to 1 at its end and 1 after (a stage never completed: 0 throughout,
+    so random and failed motions teach the classifier what does not lead there)."""
+    ends = ep.stage_ends
+    t = np.arange(ep.num_frames, dtype=np.float64)[:, None]
+    starts = stage_starts(np.where(ends >= 0, ends, 0))
+    ramp = np.clip((t - starts) / np.maximum(ends - starts, 1), 0.0, 1.0)
+    return np.where(ends >= 0, ramp, 0.0).astype(np.float32)

@@ -1,0 +1,115 @@
+"""BODA's judgement quality on held-out seeds (the issue's evaluation of the paper's Sec. III-C and Fig. 11).
+
+For each task and demonstration budget: fit BODA on ``demos`` expert demonstrations plus the experts'
+mistake modes and random episodes (training seeds from 0), judge every stage-end query of a held-out set
+(seeds from 100000, refused if they overlap) with ``boda``, ``boda-A`` and ``boda-B``, and write
+``judgement.md`` (the whole table), ``judgement.jsonl`` (rows) and ``judgement_<demos>.png`` (F1 bars).
+
+Run: ``python benchmarks/boda/judgement.py [--tasks Tetris,PushBall,KitAssembly] [--demos 10,20,50]``.
+Data and models are cached under ``runs/boda/`` (a second run reuses them).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+import stagegym  # noqa: F401
+from stagegym.data import collect, load, read_seed_ranges
+from stagegym.wrappers.boda import BODAConfig, BODAReward
+from stagegym.wrappers.boda.evaluate import judgement_rows, markdown_table, plot_f1
+
+HERE = Path(__file__).resolve().parent
+CACHE = Path("runs/boda")
+#: episode caps: negatives run to them (experts finish well before: 45-100 steps)
+CAPS = {"Tetris": 120, "PushBall": 120, "KitAssembly": 170}
+NEGATIVES, HELDOUT, HELDOUT_NEGATIVES = 24, 20, 30
+
+
+def data(task: str, demos_max: int) -> tuple[Path, Path]:
+    """Training set (``demos_max`` experts + negatives, seeds from 0) and held-out set (seeds from 100000)."""
+    CACHE.mkdir(parents=True, exist_ok=True)
+    train = CACHE / f"{task}_train_{demos_max}.h5"
+    heldout = CACHE / f"{task}_heldout.h5"
+    env = f"stagegym/{task}-v0"
+    if not train.exists():
+        collect(env, demos_max, NEGATIVES, train, seed=0, max_steps=CAPS[task], progress=False)
+    if not heldout.exists():
+        collect(env, HELDOUT, HELDOUT_NEGATIVES, heldout, seed=100_000, max_steps=CAPS[task], progress=False,
+                exclude_seeds=read_seed_ranges(train))  # fmt: skip
+    return train, heldout
+
+
+def fitted(task: str, train: Path, demos: int, config: BODAConfig) -> tuple[BODAReward, float]:
+    """BODA on the first ``demos`` experts of ``train`` and all its negatives (cached model file)."""
+    path = CACHE / f"boda-{task}-{demos}.zip"
+    if path.exists():
+        return BODAReward.load(path), float("nan")
+    ds = load(train)
+    experts = [i for i, ep in enumerate(ds.episodes) if ep.kind == "expert"][:demos]
+    others = [i for i, ep in enumerate(ds.episodes) if ep.kind != "expert"]
+    t0 = time.perf_counter()
+    model = BODAReward(config).fit(ds.select(experts + others))
+    seconds = time.perf_counter() - t0
+    model.save(path)
+    return model, seconds
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--tasks", default="Tetris,PushBall,KitAssembly")
+    parser.add_argument("--demos", default="10,20,50")
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--out", type=Path, default=HERE)
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    budgets = [int(d) for d in args.demos.split(",")]
+    rows, fits = [], []
+    for task in args.tasks.split(","):
+        train, heldout = data(task, max(budgets))
+        held = load(heldout)
+        for demos in budgets:
+            model, seconds = fitted(task, train, demos, BODAConfig())
+            overlap = {tuple(r) for r in model.train_seeds or []} & {tuple(r) for r in held.seed_ranges}
+            if overlap:
+                raise SystemExit(f"held-out seeds overlap the training seeds {overlap}")
+            q = model.queries(held)
+            rows += judgement_rows(model, q, task=task, demos=demos)
+            fits.append({"task": task, "demos": demos, "fit_seconds": seconds, **{f"{k}_seconds": v for k, v in model.fit_seconds.items()}})
+            print(task, demos, f"fit {seconds:.0f} s", flush=True)
+    args.out.mkdir(parents=True, exist_ok=True)
+    with (args.out / "judgement.jsonl").open("w") as f:
+        for r in rows:
+            f.write(json.dumps(r) + "\n")
+    for demos in budgets:
+        plot_f1(rows, args.out / f"judgement_{demos}.png", demos)
+    fit_lines = [f"| {f['task']} | {f['demos']} | {f['fit_seconds']:.0f} |" for f in fits]
+    md = [
+        "# BODA judgement quality on held-out seeds",
+        "",
+        f"Reproduce: `python benchmarks/boda/judgement.py --tasks {args.tasks} --demos {args.demos}` ({args.threads} torch threads).",
+        f"Training: N expert demonstrations + {NEGATIVES} negatives (the experts' mistake modes and random actions, in turn), seeds from 0;",
+        f"held-out: {HELDOUT} experts + {HELDOUT_NEGATIVES} negatives from seed 100000. Truth: the simulator's `stages_done` at the queried frame.",
+        "Groups: `overall` (every query), per stage, and `hard: <mode>` (the mode's queries with the expert queries of the same stages).",
+        "Goal: F1 >= 95 % overall and on each hard case for `boda`; ✗ marks F1 below it.",
+        "",
+        markdown_table(rows),
+        "",
+        "Fit time (s, whole model: classifiers + both Siamese modules; NaN: loaded from the cache):",
+        "",
+        "| task | demos | fit s |",
+        "|---|---|---|",
+        *fit_lines,
+        "",
+    ]
+    (args.out / "judgement.md").write_text("\n".join(md))
+    print(markdown_table([r for r in rows if r["group"] == "overall" or r["group"].startswith("hard")]))
+
+
+if __name__ == "__main__":
+    main()
