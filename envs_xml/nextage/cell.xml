@@ -14,7 +14,9 @@
 -->
 <mujoco model="nextage_cloth_fold">
   <compiler angle="radian" autolimits="true"/>
-  <option timestep="0.002" integrator="implicitfast" cone="elliptic" impratio="5"/>
+  <!-- CG on a pyramidal cone, 50 iterations: 1.3x the speed of Newton on an elliptic cone here with the same folds;
+       at 20-40 iterations a laid fold can creep open (measured on the scripted folds) -->
+  <option timestep="0.002" integrator="implicitfast" cone="pyramidal" solver="CG" iterations="50" tolerance="1e-8"/>
   <size memory="16M"/>
   <visual>
     <global offwidth="640" offheight="480" azimuth="180" elevation="-30"/>
