@@ -146,7 +146,12 @@ def test_head_camera_sees_the_cloth_and_the_hands():
 
 def test_friction_grasp_lifts_the_cloth_by_contact_alone():
     env = ClothFoldEnv(grasp="friction")
-    op, info, _ = run_operator(env, 2, until="carry")
+    obs, info = env.reset(seed=2)
+    op = env.expert()
+    for _ in range(40):  # the automatic grasp: until the hand holds the cloth up
+        obs, _, _, _, info = env.step(op.act(obs))
+        if info["grabbed"]:
+            break
     assert info["grabbed"] and (env._attached == -1).all()  # no attachment: the fingertips' friction holds it
     held = env.held_vertices(op.hand)
     assert len(held) >= 2 and env.cloth.vertices()[held, 2].max() > 0.84 + 0.02
