@@ -160,3 +160,26 @@ def test_friction_grasp_lifts_the_cloth_by_contact_alone():
     assert all(env.model.geom_contype[g] == 4 for g in pads)
     pinch = ClothFoldEnv()
     assert all(pinch.model.geom_contype[g] == 0 for g in pads)
+
+
+def test_disturbing_the_cloth_moves_it_lets_go_and_the_operator_can_fold_again():
+    env = ClothFoldEnv()
+    op, info, _ = run_operator(env, 6, until="carry")
+    assert info["grabbed"]
+    before = env.cloth.vertices().copy()
+    env.disturb(shift=(0.03, -0.02), yaw=0.1)
+    after = env.cloth.vertices()
+    assert (env._attached == -1).all() and not env.holding(0) and not env.holding(1)
+    moved = after[:, :2].mean(axis=0) - before[:, :2].mean(axis=0)
+    assert np.allclose(moved, [0.03, -0.02], atol=1e-6)
+    # edge lengths are kept: a rigid move on the table
+    a, b = env.cloth.edges.T
+    assert np.allclose(np.linalg.norm(after[a] - after[b], axis=1), np.linalg.norm(before[a] - before[b], axis=1), atol=1e-9)
+    # a fresh operator (the paper's reiteration: start the motion again) folds the moved cloth
+    op = env.expert()
+    obs = env.observe()
+    for _ in range(200):
+        obs, _, term, trunc, info = env.step(op.act(obs))
+        if term or trunc:
+            break
+    assert info["is_success"]

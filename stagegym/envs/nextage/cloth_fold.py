@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import mujoco
 import numpy as np
 
 from stagegym.envs.experts import expert_args
@@ -124,6 +125,23 @@ class ClothFoldEnv(NextageEnv):
             return max(0.0, 1.0 - self.fold_gap()) * 0.9
         err = float(np.max(np.abs(self.motor_signals()[:12] - HOME)))
         return max(0.0, 1.0 - err / 1.5) * 0.9
+
+    def disturb(self, shift: tuple[float, float] = (0.0, 0.0), yaw: float = 0.0) -> None:
+        """Move the cloth as a person at the table would (the paper's reiteration test): shift it by ``shift``
+        (m) and turn it by ``yaw`` (rad) about its centre, on the table and at rest; a hand holding it lets go.
+        Stage progress is kept (the episode goes on), so a policy must notice and do the work again."""
+        self._release_all()
+        v = self.cloth.vertices()
+        centre = v[:, :2].mean(axis=0)
+        c, s = math.cos(yaw), math.sin(yaw)
+        xy = (v[:, :2] - centre) @ np.array([[c, s], [-s, c]]) + centre + np.asarray(shift, dtype=np.float64)
+        target = np.column_stack([xy, v[:, 2]])
+        m, d = self.model, self.data
+        q = self.cloth.qadr[:, None] + np.arange(3)
+        d.qpos[q] = target - self.cloth.body_pos0
+        d.qvel[m.jnt_dofadr[m.body_jntadr[self.cloth.vert_bodies]][:, None] + np.arange(3)] = 0.0
+        mujoco.mj_forward(m, d)
+        self._tick += 1
 
     # ---------------------------------------------------------------- obs and info
     def _task_obs(self) -> np.ndarray:
