@@ -261,3 +261,7 @@ def test_agent_learns_and_acts(ds, saved):
     env.close()
     with pytest.raises(TypeError, match="unknown arguments"):
         TeleopReplayAgent(windows=3)
+    # demonstrations on the trained cloths, evaluation on the run's (the untrained ones)
+    twin = TeleopReplayAgent(demo_cloth="trained")._demo_factory(lambda: make_env(cloth="untrained"))()
+    assert twin.unwrapped.cloth_types == ("A", "B", "C")
+    twin.close()

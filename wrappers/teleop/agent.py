@@ -24,7 +24,9 @@ class TeleopReplayAgent(Agent):
     """Imitation by online generation (the cloth-folding paper): no reinforcement, the demonstrated motion replayed.
 
     Arguments (``agent_kwargs``): ``episodes`` demonstrations of the scripted operator (``budget.extras["demos"]``
-    overrides it) with action ``noise``, recorded from seeds ``demo_seed`` on (default ``300_000 + 1000 * seed``);
+    overrides it) with action ``noise``, recorded from seeds ``demo_seed`` on (default ``300_000 + 1000 * seed``) on
+    the run's env, or on its twin with ``cloth=demo_cloth`` (``"trained"``: demonstrations on the trained cloths,
+    evaluation on the run's, e.g. the untrained ones, the paper's Table III);
     or ``data``, a recorded dataset; or ``model_path``, a fitted model file (nothing is trained). Any
     :class:`~stagegym.wrappers.teleop.config.TeleopConfig` field may be given too (``window=``, ``stride=``, ...).
     With a ``log_dir`` the fitted model is saved there as ``teleop_replay.zip``.
@@ -39,6 +41,7 @@ class TeleopReplayAgent(Agent):
         episodes: int = 30,
         noise: float = 0.0,
         demo_seed: int | None = None,
+        demo_cloth: str | None = None,
         data: str | None = None,
         model_path: str | None = None,
         **config: Any,
@@ -47,10 +50,11 @@ class TeleopReplayAgent(Agent):
         known = {f.name for f in fields(TeleopConfig)}
         unknown = sorted(set(config) - known)
         if unknown:
-            raise TypeError(f"teleop-replay agent: unknown arguments {unknown}; it takes episodes, noise, demo_seed, data, model_path and {sorted(known)}.")
+            raise TypeError(f"teleop-replay agent: unknown arguments {unknown}; it takes episodes, noise, demo_seed, demo_cloth, data, model_path and {sorted(known)}.")
         if "channels" in config:
             config["channels"] = tuple(config["channels"])
         self.episodes, self.noise, self.demo_seed, self.data, self.model_path = int(episodes), float(noise), demo_seed, data, model_path
+        self.demo_cloth = demo_cloth
         self.config = TeleopConfig(**config)
         self.config.validate()
         self.model: TeleopModel | None = None
@@ -65,7 +69,7 @@ class TeleopReplayAgent(Agent):
 
         episodes = int(budget.extra("demos", self.episodes))
         start = self.demo_seed if self.demo_seed is not None else 300_000 + 1000 * seed
-        demos = expert_demos(make_env, episodes, seed=start, noise=self.noise, pixels=True, data=self.data)
+        demos = expert_demos(self._demo_factory(make_env), episodes, seed=start, noise=self.noise, pixels=True, data=self.data)
         self.model = TeleopModel(self.config).fit(demos)
         self.stats = {
             "demos": float(len(demos.expert())),
@@ -77,6 +81,20 @@ class TeleopReplayAgent(Agent):
         if log_dir is not None:
             Path(log_dir).mkdir(parents=True, exist_ok=True)
             self.model.save(Path(log_dir) / "teleop_replay.zip")
+
+    def _demo_factory(self, make_env: EnvFactory) -> EnvFactory:
+        """The run's env factory, or one making its twin on the ``demo_cloth`` cloths (the env's ``copy``)."""
+        if self.demo_cloth is None:
+            return make_env
+
+        def twin() -> gym.Env:
+            env = make_env()
+            try:
+                return env.unwrapped.copy(cloth=self.demo_cloth)
+            finally:
+                env.close()
+
+        return twin
 
     def policy(self, env: gym.Env) -> Policy:
         if self.model is None:

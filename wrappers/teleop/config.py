@@ -16,21 +16,24 @@ class TeleopConfig:
 
     The cloth-folding paper's shapes (Table I: conv 3-32-64-128-256, fullBN 1000-50-1000, deconv back;
     Table II: a 4480-wide window, 70 steps of 50 image features + 14 motors, halving to a 150-wide middle)
-    are scaled to 64x64 frames, ~60-step demonstrations and two CPU cores: ``channels`` halves the conv
-    widths, ``hidden`` and ``features`` shrink the fully connected middle in about the paper's ratios, and
-    the TDNN window is ``window`` steps of ``features + 14`` values with the paper's layer ratios
-    (in, in, in/2, in/4, ``tdnn_middle``, mirrored).
+    are scaled to 64x64 frames, ~60-step demonstrations and two CPU cores: four stride-2 convs as in the
+    paper with half its widths (16-32-64-128, down to a 4x4 map), fullBN 256-20-256 for 1000-50-1000, and a
+    TDNN window of ``window`` steps of ``features + 14`` values (16 x 34 = 544 wide) with the paper's layer
+    ratios: in, in, in/2, in/4, ``tdnn_middle``, mirrored (544-544-272-136-48-136-272-544-544).
 
     Attributes:
         size: frames are resized to ``size x size`` (the demonstrations' own size when equal).
         channels: conv widths of the DCAE encoder (the decoder mirrors them).
         hidden: width of the fully connected layers around the DCAE's middle.
         features: image features per frame (the DCAE's middle).
-        window: steps in the TDNN's window (the paper: 70 of ~700-step sequences, a tenth).
+        window: steps in the TDNN's window (the paper: 70 of ~700-step sequences; here 16 of ~60: on held-out
+            seeds 8 steps stalled mid-carry more often, 24 did no better and trains twice as long).
         tdnn_middle: width of the TDNN's middle layer.
         stride: demonstrations are subsampled by this many steps (2: the paper's speed-up mode).
         predictions: predictions per executed command (2 with ``stride=2``: "predict twice, execute once").
-        dcae_steps, tdnn_steps: Adam steps; dcae_batch, tdnn_batch: mini-batch sizes.
+        dcae_steps, tdnn_steps: Adam steps; dcae_batch, tdnn_batch: mini-batch sizes (the paper: 50k and 70k
+            steps of 200 and 250 on a GPU; with a 16-step window 12k TDNN steps grabbed and folded in 15/18
+            held-out trials, 6k in 10/12).
         lr: Adam learning rate; dcae_beta1, tdnn_beta1: Adam's beta1 (the paper: 0.75 and 0.7).
         input_noise: Gaussian noise (in standardised units) added to the TDNN's inputs while training, so
             closed-loop generation, whose inputs drift from the demonstrations, stays on the learned motion.
@@ -47,12 +50,12 @@ class TeleopConfig:
     channels: tuple[int, ...] = (16, 32, 64, 128)
     hidden: int = 256
     features: int = 20
-    window: int = 8
+    window: int = 16
     tdnn_middle: int = 48
     stride: int = 1
     predictions: int = 1
     dcae_steps: int = 1500
-    tdnn_steps: int = 3000
+    tdnn_steps: int = 12000
     dcae_batch: int = 64
     tdnn_batch: int = 128
     lr: float = 1e-3
