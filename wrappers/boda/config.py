@@ -52,7 +52,8 @@ class BODAConfig:
         classifier_target: what ``C_s`` learns: ``progress`` (default): the progress through stage ``s``,
             0 at its start to 1 at its end (and after), a soft label for the BCE, so that the planner's
             reward rises as the robot nears the stage end; ``done``: the simulator's binary stage record
-            (flat until the very end: CEM planning on it did not reach Push a Ball's start pose in 200 steps).
+            (flat until the very end: CEM planning on Push a Ball got ``C_0`` no higher than 0.26 in 200 steps,
+            against 0.97 with progress targets).
         classifier_kinds: episode kinds the stage classifiers learn from (experts and random, not the
             mistake modes: those are BODA's job, and a classifier that rejects them too hides it).
         mistake_roles: overrides of :data:`MISTAKE_ROLES`, ``{mode: "action" | "outcome" | "none"}``.
