@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -85,8 +86,23 @@ def jitter(images: torch.Tensor, share: float, gen: torch.Generator) -> torch.Te
     return out
 
 
-def _adam(net: torch.nn.Module, config: TeleopConfig, beta1: float) -> torch.optim.Adam:
-    return torch.optim.Adam(net.parameters(), lr=config.lr, betas=(beta1, 0.999))
+def optimise(net: torch.nn.Module, config: TeleopConfig, beta1: float, steps: int, loss_of: Callable[[], torch.Tensor]) -> list[float]:
+    """``steps`` Adam steps on ``loss_of()`` (a fresh mini-batch each call), within ``config.max_seconds``;
+    returns each step's loss and leaves ``net`` in eval mode."""
+    opt = torch.optim.Adam(net.parameters(), lr=config.lr, betas=(beta1, 0.999))
+    losses: list[float] = []
+    t0 = time.perf_counter()
+    net.train()
+    for _ in range(steps):
+        loss = loss_of()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+        if config.max_seconds is not None and time.perf_counter() - t0 > config.max_seconds:
+            break
+    net.eval()
+    return losses
 
 
 def train_dcae(config: TeleopConfig, frames: np.ndarray) -> tuple[DCAE, list[float]]:
@@ -94,24 +110,16 @@ def train_dcae(config: TeleopConfig, frames: np.ndarray) -> tuple[DCAE, list[flo
     torch.manual_seed(config.seed)
     gen = torch.Generator().manual_seed(config.seed)
     net = DCAE(config)
-    opt = _adam(net, config, config.dcae_beta1)
     images = to_tensor(frames)
-    losses: list[float] = []
-    t0 = time.perf_counter()
-    net.train()
-    for _ in range(config.dcae_steps):
+
+    def loss_of() -> torch.Tensor:
         idx = torch.randint(len(images), (min(config.dcae_batch, len(images)),), generator=gen)
         batch = jitter(images[idx], config.colour_jitter, gen)
         if len(batch) < 2:
             batch = batch.repeat(2, 1, 1, 1)  # batch norm needs two samples
-        loss = ((net(batch) - batch) ** 2).mean()
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        losses.append(loss.item())
-        if config.max_seconds is not None and time.perf_counter() - t0 > config.max_seconds:
-            break
-    return net.eval(), losses
+        return ((net(batch) - batch) ** 2).mean()
+
+    return net, optimise(net, config, config.dcae_beta1, config.dcae_steps, loss_of)
 
 
 @torch.no_grad()
@@ -151,27 +159,19 @@ def train_tdnn(config: TeleopConfig, versions: list[np.ndarray]) -> tuple[TDNN, 
     torch.manual_seed(config.seed + 1)
     gen = torch.Generator().manual_seed(config.seed + 1)
     net = TDNN(config)
-    opt = _adam(net, config, config.tdnn_beta1)
     data = torch.as_tensor(np.stack(versions))  # (V, M, window, row)
     count = data.shape[1]
-    losses: list[float] = []
-    t0 = time.perf_counter()
-    net.train()
-    for _ in range(config.tdnn_steps):
-        n = max(min(config.tdnn_batch, count), 2)
+    n = max(min(config.tdnn_batch, count), 2)
+
+    def loss_of() -> torch.Tensor:
         idx = torch.randint(count, (n,), generator=gen)
         ver = torch.randint(data.shape[0], (n,), generator=gen)
         target = data[ver, idx]
         inp = copied_forward(target) + config.input_noise * torch.randn(target.shape, generator=gen)
         err = (net(inp) - target) ** 2
-        loss = err.mean() + config.next_weight * err[:, -1].mean()
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        losses.append(loss.item())
-        if config.max_seconds is not None and time.perf_counter() - t0 > config.max_seconds:
-            break
-    return net.eval(), losses
+        return err.mean() + config.next_weight * err[:, -1].mean()
+
+    return net, optimise(net, config, config.tdnn_beta1, config.tdnn_steps, loss_of)
 
 
-__all__ = ["Sequences", "copied_forward", "encode", "jitter", "resize", "sequences", "to_tensor", "train_dcae", "train_tdnn", "windows"]
+__all__ = ["Sequences", "copied_forward", "encode", "jitter", "optimise", "resize", "sequences", "to_tensor", "train_dcae", "train_tdnn", "windows"]
