@@ -150,7 +150,7 @@ def test_ray_backend_runs_the_same_grid(tmp_path):
 def test_unknown_names_list_the_known_ones(tmp_path):
     with pytest.raises(ValueError, match="known: .*stagegym/Tetris-v0"):
         plan_bench(small_config(tmp_path, env=["Nope"]))
-    with pytest.raises(ValueError, match=r"registered: \['dense', 'sparse'"):
+    with pytest.raises(ValueError, match=r"registered: \[.*'dense', 'sparse'"):
         plan_bench(small_config(tmp_path, reward=["nope"]))
     with pytest.raises(PluginError, match="unknown agent 'nope'; registered: .*expert.*random"):
         plan_bench(small_config(tmp_path, agent=["nope"]))
