@@ -199,6 +199,16 @@ def check_zip_bytes(data: bytes, where: str, limits: ZipLimits = LIMITS) -> None
     _check_directory(infos, where, limits, {})
 
 
+def safetensors_arrays(raw: bytes, where: str, refit: str) -> dict[str, Any]:
+    """The numpy arrays of a safetensors member (no code runs), or a ModelFileError naming the damage."""
+    from safetensors.numpy import load as st_load
+
+    try:
+        return st_load(raw)
+    except Exception as exc:  # noqa: BLE001 - safetensors errors of a damaged member
+        raise ModelFileError(f"{where}: arrays.safetensors is damaged ({type(exc).__name__}: {exc}); {refit}.") from exc
+
+
 # ---------------------------------------------------------------------------------------------- schema
 def from_json(cls: type[T], data: Any, where: str) -> T:
     """The dataclass ``cls`` built from the JSON object ``data`` with every field's type checked
@@ -247,4 +257,5 @@ __all__ = [
     "from_json",
     "parse_json",
     "read_model_zip",
+    "safetensors_arrays",
 ]

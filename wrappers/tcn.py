@@ -31,7 +31,7 @@ import numpy as np
 from stagegym.contracts import RewardModel, RewardOutput, RewardPlugin, RewardState
 from stagegym.wrappers.base import LearnedReward
 from stagegym.wrappers.features.tcn import TCNFeature
-from stagegym.wrappers.model_file import FittedOn, ModelFileError, from_json, read_model_zip
+from stagegym.wrappers.model_file import FittedOn, ModelFileError, from_json, read_model_zip, safetensors_arrays
 
 FILE_FORMAT = "stagegym-tcn-reward"
 #: 2: a zip of model.json + arrays.safetensors (1 was a bare safetensors file with JSON metadata)
@@ -190,15 +190,10 @@ class TCNRewardModel(RewardModel):
     def load(cls, path: str | Path) -> TCNRewardModel:
         """Read a file written by :meth:`save`; a missing, foreign, oversized or damaged file, a field of
         the wrong type or an array of the wrong shape is a ModelFileError saying what to do."""
-        from safetensors.numpy import load as st_load
-
         path = Path(path)
         doc = read_document(path)
         raw = _read(path, ("arrays.safetensors",)).members["arrays.safetensors"]
-        try:
-            arrays = st_load(raw)
-        except Exception as exc:  # noqa: BLE001 - safetensors errors of a damaged member
-            raise ModelFileError(f"{path}: arrays.safetensors is damaged ({type(exc).__name__}: {exc}); {REFIT}.") from exc
+        arrays = safetensors_arrays(raw, str(path), REFIT)
         cfg = doc.config
         model = cls(cfg)
         reference = np.asarray(arrays.pop("reference", np.zeros(0)))

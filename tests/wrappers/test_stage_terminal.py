@@ -387,8 +387,8 @@ def test_cli_fit_eval_table(data_path, tmp_path, ds):
     assert (cfg.classifier, cfg.svm_c, cfg.feature_kwargs, cfg.train_kinds, cfg.monotone) == ("svm", 3.5, {"orientations": 6}, ["expert"], True)
     res = runner.invoke(root, ["rewards", "fit", "stage-terminal", "--data", str(data_path), "--feature-kwargs", "orientations=6", "--out", str(svm)])
     assert res.exit_code != 0 and "JSON object" in res.output
-    res = runner.invoke(root, ["rewards", "fit", "boda", "--data", str(data_path), "--out", str(out)])
-    assert res.exit_code == 2 and "unknown reward 'boda'" in res.output
+    res = runner.invoke(root, ["rewards", "fit", "no-such-reward", "--data", str(data_path), "--out", str(out)])
+    assert res.exit_code == 2 and "unknown reward 'no-such-reward'" in res.output
     res = runner.invoke(root, ["rewards", "fit", "dense", "--data", str(data_path), "--out", str(out)])
     assert res.exit_code == 2 and "not fitted from data" in res.output and "stage-terminal" in res.output
     res = runner.invoke(root, ["rewards", "fit", "stage-terminal", "--data", str(data_path), "--feature", "sift", "--out", str(out)])

@@ -17,7 +17,7 @@ import numpy as np
 from stagegym.wrappers.boda.config import MODEL_FORMAT, MODEL_VERSION, BODAConfig
 from stagegym.wrappers.boda.modules import ActionModule, ChangeModule, StageClassifiers
 from stagegym.wrappers.boda.nets import ActionNet, ChangeNet, StageNet, load_weights, weights
-from stagegym.wrappers.model_file import FittedOn, ModelFileError, from_json, read_model_zip
+from stagegym.wrappers.model_file import FittedOn, ModelFileError, from_json, read_model_zip, safetensors_arrays
 
 if TYPE_CHECKING:
     from stagegym.wrappers.boda.model import BODAReward
@@ -85,15 +85,10 @@ def read_document(path: str | Path) -> BODADocument:
 
 def load_model(cls: type[BODAReward], path: str | Path) -> BODAReward:
     """Read a file written by :func:`save_model`; anything else is a ModelFileError saying what to do."""
-    from safetensors.numpy import load as st_load
-
     path = Path(path)
     doc = read_document(path)
     raw = _read(path, ("arrays.safetensors",)).members["arrays.safetensors"]
-    try:
-        arrays = st_load(raw)
-    except Exception as exc:  # noqa: BLE001 - safetensors errors of a damaged member
-        raise ModelFileError(f"{path}: arrays.safetensors is damaged ({type(exc).__name__}: {exc}); {REFIT}.") from exc
+    arrays = safetensors_arrays(raw, str(path), REFIT)
 
     def bad(what: str) -> ModelFileError:
         return ModelFileError(f"{path}: {what}; {REFIT}.")
