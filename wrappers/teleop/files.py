@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from stagegym.wrappers.model_file import FittedOn, ModelFileError, from_json, read_model_zip
+from stagegym.wrappers.model_file import FittedOn, ModelFileError, from_json, read_model_zip, safetensors_arrays
 from stagegym.wrappers.teleop.config import MODEL_FORMAT, MODEL_VERSION, TeleopConfig
 from stagegym.wrappers.teleop.nets import load_weights, weights
 
@@ -71,15 +71,9 @@ def read_document(path: str | Path) -> TeleopDocument:
 
 def load_model(cls: type[TeleopModel], path: str | Path) -> TeleopModel:
     """Read a file written by :func:`save_model`; anything that is not one is a ModelFileError saying what to do."""
-    from safetensors.numpy import load as st_load
-
     path = Path(path)
     doc = read_document(path)
-    raw = _read(path, (MEMBER,)).members[MEMBER]
-    try:
-        arrays = st_load(raw)
-    except Exception as exc:  # noqa: BLE001 - safetensors errors of a damaged member
-        raise ModelFileError(f"{path}: {MEMBER} is damaged ({type(exc).__name__}: {exc}); {REFIT}.") from exc
+    arrays = safetensors_arrays(_read(path, (MEMBER,)).members[MEMBER], str(path), REFIT)
 
     def bad(what: str) -> ModelFileError:
         return ModelFileError(f"{path}: {what}; {REFIT}.")
