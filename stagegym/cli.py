@@ -34,7 +34,8 @@ def _check_env_id(env_id: str) -> str:
 def envs() -> None:
     """List the registered environments with their stages and spaces."""
     table = Table(title="stagegym environments")
-    for col in ("id", "robot", "stages", "obs (state)", "action"):
+    table.add_column("id", no_wrap=True)  # ids are copied from here: never broken across lines
+    for col in ("robot", "stages", "obs (state)", "action"):
         table.add_column(col)
     for env_id in stagegym.env_ids():
         env = gym.make(env_id)

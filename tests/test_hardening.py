@@ -19,6 +19,9 @@ from tests.conftest import ENV_IDS
 
 runner = CliRunner()
 
+#: an ABB desk env: 5-d actions and the `control` kwarg these checks use
+ABB_ID = "stagegym/KitAssembly-v0"
+
 
 # ---------------------------------------------------------------------------------------------- envs
 @pytest.mark.parametrize("env_id", ENV_IDS)
@@ -44,7 +47,7 @@ def test_a_diverged_step_returns_a_finite_observation_inside_the_space(env_id, o
 
 @pytest.mark.parametrize("noise", [float("nan"), float("inf"), -0.1, "loud"])
 def test_expert_refuses_noise_that_is_not_a_finite_std(noise):
-    env = gym.make(ENV_IDS[0]).unwrapped
+    env = gym.make(ABB_ID).unwrapped
     env.reset(seed=0)
     with pytest.raises(ValueError, match="noise must be a finite number >= 0"):
         env.expert(noise=noise)

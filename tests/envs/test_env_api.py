@@ -21,6 +21,9 @@ ALLOWED_WARNINGS = (
     "A Box observation space maximum value is infinity",
 )
 
+#: an ABB desk env: 5-d actions and the `control` kwarg these checks use
+ABB_ID = "stagegym/KitAssembly-v0"
+
 
 def test_every_task_is_registered():
     assert sorted(stagegym.env_ids()) == [
@@ -106,9 +109,9 @@ def test_pickle_round_trip(env_id):
 
 
 def test_async_vector_env():
-    envs = gym.vector.AsyncVectorEnv([lambda: gym.make(ENV_IDS[0])] * 2)
+    envs = gym.vector.AsyncVectorEnv([lambda: gym.make(ABB_ID)] * 2)
     obs, infos = envs.reset(seed=[1, 2])
-    assert obs.shape == (2, *gym.make(ENV_IDS[0]).observation_space.shape)
+    assert obs.shape == (2, *gym.make(ABB_ID).observation_space.shape)
     assert not np.array_equal(obs[0], obs[1])
     obs2, rew, term, trunc, infos = envs.step(np.zeros((2, 5), dtype=np.float32))
     assert obs2.shape == obs.shape and rew.shape == (2,)

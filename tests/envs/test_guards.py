@@ -8,10 +8,13 @@ import pytest
 
 from tests.conftest import ENV_IDS
 
+#: an ABB desk env: 5-d actions and the `control` kwarg these checks use
+ABB_ID = "stagegym/KitAssembly-v0"
+
 
 @pytest.fixture
 def env():
-    e = gym.make(ENV_IDS[0]).unwrapped
+    e = gym.make(ABB_ID).unwrapped
     e.reset(seed=0)
     return e
 
@@ -52,7 +55,7 @@ def test_integer_and_list_actions_are_accepted(env):
 
 
 def test_step_before_reset():
-    e = gym.make(ENV_IDS[0]).unwrapped
+    e = gym.make(ABB_ID).unwrapped
     with pytest.raises(RuntimeError, match=r"call reset\(\) before step\(\)"):
         e.step(np.zeros(5))
 
@@ -78,12 +81,12 @@ def test_step_after_episode_end_needs_reset(env):
 )
 def test_bad_kwargs(kwargs, match):
     with pytest.raises(ValueError, match=match):
-        gym.make(ENV_IDS[0], **kwargs)
+        gym.make(ABB_ID, **kwargs)
 
 
 def test_unknown_kwarg_names_the_argument():
     with pytest.raises(TypeError, match="frame_rate"):
-        gym.make(ENV_IDS[0], frame_rate=10)
+        gym.make(ABB_ID, frame_rate=10)
 
 
 def test_reset_options_rejected(env):
