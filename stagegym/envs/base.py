@@ -103,6 +103,10 @@ class StageEnv(gym.Env, EzPickle, ABC):
     frame_skip: ClassVar[int] = 25
     #: depth observations are metres from the camera, clipped here (the background is the far plane)
     max_depth: ClassVar[float] = 3.0
+    #: the batched vector env steps each env of this class on its own model and data (as it does for a
+    #: family that overrides ``_simulate``) instead of MuJoCo's batched rollout: set by families whose
+    #: model is edited while an episode runs
+    own_physics: ClassVar[bool] = False
 
     def __init__(
         self,

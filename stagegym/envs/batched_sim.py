@@ -74,7 +74,8 @@ class Shards:
         else:
             bounds = np.linspace(0, n, n_shards + 1).round().astype(int)
         slices = [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
-        if type(envs[0])._simulate is StageEnv._simulate:
+        cls_env = type(envs[0])
+        if cls_env._simulate is StageEnv._simulate and not cls_env.own_physics:
             physics = [PhysicsShard([e.model for e in envs[s]]) for s in slices]
             hooks_cls = type(envs[0])._batched_hooks() or BatchedHooks
         else:  # the family steps its own physics: each env's _simulate, the family's per-env hooks

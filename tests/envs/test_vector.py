@@ -355,3 +355,17 @@ def test_render_gives_a_frame_per_env():
         assert len(frames) == 2 and frames[0].shape == (32, 32, 3) and not np.array_equal(frames[0], frames[1])
     finally:
         venv.close()
+
+
+def test_a_family_that_edits_its_model_while_running_steps_its_own_physics():
+    """Cloth Fold's grasp edits its model mid-episode (``own_physics``): each env steps on its own model and data."""
+    batched = gym.make_vec("stagegym/ClothFold-v0", num_envs=2, vectorization_mode="vector_entry_point")
+    try:
+        assert all(type(p) is OwnPhysics for p in batched.unwrapped._shards)
+    finally:
+        batched.close()
+    pushball = gym.make_vec("stagegym/PushBall-v0", num_envs=2, vectorization_mode="vector_entry_point")
+    try:
+        assert not any(type(p) is OwnPhysics for p in pushball.unwrapped._shards)
+    finally:
+        pushball.close()

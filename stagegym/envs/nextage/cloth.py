@@ -104,7 +104,7 @@ class Cloth:
         q = (i * GRID + j).ravel()  # each grid cell's first vertex: the cell is (q, q+1, q+GRID+1, q+GRID)
         self.triangles = np.concatenate([np.stack([q, q + 1, q + GRID + 1], 1), np.stack([q, q + GRID + 1, q + GRID], 1)])
         self.eq = int(np.flatnonzero((model.eq_type == mujoco.mjtEq.mjEQ_FLEX) & (model.eq_obj1id == f))[0])
-        self.mat = model.flex_matid[f]
+        self.dofs = model.jnt_dofadr[adr][:, None] + np.arange(3)  # each vertex's x, y, z velocity
 
     # ---------------------------------------------------------------- per-episode draws
     @staticmethod
@@ -138,10 +138,12 @@ class Cloth:
         c, s = math.cos(yaw), math.sin(yaw)
         local = self.grid * np.asarray(draw[1:3])
         xy = np.asarray(draw[4:6]) + local @ np.array([[c, s], [-s, c]])
-        target = np.column_stack([xy, np.full(len(xy), SHEET_Z + RADIUS)])
-        q = self.qadr[:, None] + np.arange(3)
-        self.data.qpos[q] = target - self.body_pos0
-        self.data.qvel[self.model.jnt_dofadr[self.model.body_jntadr[self.vert_bodies]][:, None] + np.arange(3)] = 0.0
+        self.place(np.column_stack([xy, np.full(len(xy), SHEET_Z + RADIUS)]))
+
+    def place(self, positions: np.ndarray) -> None:
+        """Put the vertices at ``positions`` (world, (GRID^2, 3)), at rest (positions current after mj_forward)."""
+        self.data.qpos[self.qadr[:, None] + np.arange(3)] = positions - self.body_pos0
+        self.data.qvel[self.dofs] = 0.0
 
     # ---------------------------------------------------------------- readings
     def element(self, elem: int) -> list[int]:

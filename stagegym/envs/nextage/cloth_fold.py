@@ -77,32 +77,30 @@ class ClothFoldEnv(NextageEnv):
         paper="cloth folding (002)",
     )
     task_obs_dim = 12
-    _area0: float = 1.0
+    _area0: float = 1.0  #: the cloth's top-down area at reset, m^2 (the area ratio's denominator)
 
     def _reset_task(self, rng: np.random.Generator) -> None:
         del rng
-
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        obs, info = super().reset(seed=seed, options=options)
+        mujoco.mj_kinematics(self.model, self.data)  # the laid-out vertices' positions, for the area
         self._area0 = self.cloth.footprint()
-        info.update(self._fold_info())
-        return obs, info
 
     # ---------------------------------------------------------------- stages
     def diagonal(self) -> float:
         """The cloth's rest diagonal, m."""
         return float(np.hypot(*self._draw[1:3]))
 
+    def _gaps(self) -> np.ndarray:
+        """Each corner's top-down distance to its diagonally opposite corner, over the diagonal."""
+        c = self.cloth.corner_positions()
+        return np.linalg.norm(c[:, :2] - c[::-1, :2], axis=1) / self.diagonal()
+
     def fold_gap(self) -> float:
         """The smallest top-down distance of a corner to its diagonally opposite corner, over the diagonal."""
-        c = self.cloth.corner_positions()
-        gaps = np.linalg.norm(c[:, :2] - c[::-1, :2], axis=1)
-        return float(gaps.min() / self.diagonal())
+        return float(self._gaps().min())
 
     def folded(self) -> bool:
-        c = self.cloth.corner_positions()
-        gaps = np.linalg.norm(c[:, :2] - c[::-1, :2], axis=1) / self.diagonal()
-        laid = c[:, 2] <= SHEET_Z + LAID_Z
+        gaps = self._gaps()
+        laid = self.cloth.corner_positions()[:, 2] <= SHEET_Z + LAID_Z
         return bool(np.any((gaps <= FOLD_REACH) & laid)) and not (self.holding(0, 0.0) or self.holding(1, 0.0))
 
     def at_home(self) -> bool:
@@ -135,12 +133,8 @@ class ClothFoldEnv(NextageEnv):
         centre = v[:, :2].mean(axis=0)
         c, s = math.cos(yaw), math.sin(yaw)
         xy = (v[:, :2] - centre) @ np.array([[c, s], [-s, c]]) + centre + np.asarray(shift, dtype=np.float64)
-        target = np.column_stack([xy, v[:, 2]])
-        m, d = self.model, self.data
-        q = self.cloth.qadr[:, None] + np.arange(3)
-        d.qpos[q] = target - self.cloth.body_pos0
-        d.qvel[m.jnt_dofadr[m.body_jntadr[self.cloth.vert_bodies]][:, None] + np.arange(3)] = 0.0
-        mujoco.mj_forward(m, d)
+        self.cloth.place(np.column_stack([xy, v[:, 2]]))
+        mujoco.mj_forward(self.model, self.data)
         self._tick += 1
 
     # ---------------------------------------------------------------- obs and info
@@ -152,10 +146,7 @@ class ClothFoldEnv(NextageEnv):
         return {"grabbed": bool(self._stages_done[0]), "folded": self.folded(), "area_ratio": ratio, "area_changed": 1.0 - ratio}
 
     def _info(self, completed: int, *, unstable: bool) -> dict[str, Any]:
-        info = super()._info(completed, unstable=unstable)
-        if self._area0 > 0:
-            info.update(self._fold_info())
-        return info
+        return {**super()._info(completed, unstable=unstable), **self._fold_info()}
 
     def _extra_state(self) -> np.ndarray:
         return np.concatenate([super()._extra_state(), [self._area0]])

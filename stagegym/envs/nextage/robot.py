@@ -54,6 +54,9 @@ class NextageEnv(StageEnv):
     frame_skip = 50  # 2 ms physics, 10 Hz control (the paper records at 10 frames/s)
     max_depth = 3.0
     task_obs_dim = 0
+    # a grasp edits the model while an episode runs (the pinch's vertex and anchor); on MuJoCo's batched
+    # rollout these envs drifted from single envs by 1e-5 within an episode (the batched env's exactness test)
+    own_physics = True
 
     def __init__(self, *, cloth: str = "trained", grasp: str = "pinch", **kwargs: Any) -> None:
         self.cloth_types = cloth_choices(cloth)
@@ -140,13 +143,6 @@ class NextageEnv(StageEnv):
         d.ctrl[self._grip_act] = OPEN * (1.0 - action[12:]) / 2.0
         if self.grasp == "pinch":
             self._update_pinch(action[12:] > 0.0)
-
-    def _simulate(self) -> None:
-        """StageEnv's physics step, declared here so the batched vector env steps each Nextage env on its own
-        model and data: a grasp edits the model while an episode runs (the pinch's vertex and anchor), and on
-        MuJoCo's batched rollout the envs drifted from single envs by 1e-5 within an episode (the test of
-        the batched env against single envs caught it)."""
-        super()._simulate()
 
     def _update_pinch(self, closing: np.ndarray) -> None:
         verts = self.cloth.vertices()

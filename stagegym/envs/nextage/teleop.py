@@ -206,7 +206,6 @@ class KeyboardOperator:
     def act(self, obs: Any = None) -> np.ndarray:
         del obs
         pg, t, env = self.pg, self.teleop, self.env
-        pressed: set[str] = set()
         for event in pg.event.get():
             if event.type == pg.QUIT or (event.type == pg.KEYDOWN and event.key == pg.K_ESCAPE):
                 raise Aborted
