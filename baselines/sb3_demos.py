@@ -43,6 +43,40 @@ from stagegym.baselines.sb3 import SB3Agent, SB3Policy, _callbacks, policy_for
 from stagegym.contracts import Budget, EnvFactory, Policy
 
 
+class StateObservation(gym.ObservationWrapper):
+    """The ``state`` part of a ``pixels+state`` observation, for an agent that acts on states while the
+    reward inside reads pixels (a learned visual reward: put this wrapper *outside* the reward wrapper,
+    so the reward still sees the whole observation). Rewards, infos and episode ends pass unchanged."""
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        space = env.observation_space
+        if not isinstance(space, gym.spaces.Dict) or "state" not in space.spaces:
+            raise ValueError(f"StateObservation needs a Dict observation with a 'state' key (obs_mode='pixels+state'); got {space}.")
+        self.observation_space = space["state"]
+
+    def observation(self, observation: dict[str, np.ndarray]) -> np.ndarray:
+        return observation["state"]
+
+
+def state_only(env: gym.Env) -> gym.Env:
+    """``env`` itself if its observations are arrays, else :class:`StateObservation` of it."""
+    return StateObservation(env) if isinstance(env.observation_space, gym.spaces.Dict) else env
+
+
+class StatePolicy:
+    """A policy on state observations that also accepts the ``pixels+state`` dict (it reads ``state``)."""
+
+    def __init__(self, policy: Policy) -> None:
+        self.policy = policy
+
+    def __call__(self, obs: Any) -> np.ndarray:
+        return self.policy(obs["state"] if isinstance(obs, dict) else obs)
+
+    def reset(self) -> None:
+        self.policy.reset()
+
+
 class ScaleReward(gym.RewardWrapper):
     """Multiplies every reward by ``scale`` (the env's own reward stays in ``info`` where a wrapper put it)."""
 
@@ -387,7 +421,9 @@ class TD3DemosAgent(SB3Agent):
     the TD3+BC-style actor loss plus ``prior_weight`` times the distance to the frozen clone on every
     replayed state. Online steps: ``budget.env_steps``; wall clock: ``budget.wall_time_s`` (demonstrations
     and warm start included). Needs an env with a scripted expert (``env.unwrapped.expert``) and
-    ``control="ee"``; state observations.
+    ``control="ee"``. It acts on state observations: given ``pixels+state`` (what a learned reward that
+    also reads the robot's state makes the bench build), it keeps the ``state`` part for itself
+    (:class:`StateObservation` outside the reward wrapper), so the reward still scores the pixels.
 
     Budget and measured success (Push a Ball, ``obs_mode="state"``, ``reward_type="dense"``, 40 demos,
     one torch thread on a shared 2-core CPU; ``benchmarks/rl_pushball``, success on 50 fresh seeds):
@@ -427,8 +463,9 @@ class TD3DemosAgent(SB3Agent):
         self.demo_data: Demos | None = None
 
     def training_env(self, make_env: EnvFactory) -> gym.Env:
-        """The run's env with this agent's time limit and reward scale (demonstrations and training both use it)."""
-        env = make_env()
+        """The run's env with this agent's time limit and reward scale (demonstrations and training both use
+        it), observing the state part of a ``pixels+state`` observation."""
+        env = state_only(make_env())
         if self.time_limit is not None:
             env = gym.wrappers.TimeLimit(env, int(self.time_limit))
         return ScaleReward(env, self.reward_scale) if self.reward_scale != 1.0 else env
@@ -479,4 +516,4 @@ class TD3DemosAgent(SB3Agent):
     def policy(self, env: gym.Env) -> Policy:
         if self.model is None:
             raise RuntimeError(f"{self.name}: call learn() before policy().")
-        return SB3Policy(self.model)
+        return StatePolicy(SB3Policy(self.model))
