@@ -160,6 +160,16 @@ def test_friction_grasp_lifts_the_cloth_by_contact_alone():
     assert all(env.model.geom_contype[g] == 4 for g in pads)
     pinch = ClothFoldEnv()
     assert all(pinch.model.geom_contype[g] == 0 for g in pads)
+    # the friction mode's contact model (an elliptic cone, stiff friction) is its own; pinch keeps the fast one
+    assert env.model.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC and env.model.opt.impratio == 50.0
+    assert pinch.model.opt.cone == mujoco.mjtCone.mjCONE_PYRAMIDAL and pinch.model.opt.impratio == 1.0
+    # and the fingertips alone carry the corner over and lay it down: the whole task, no attachment
+    for _ in range(200):
+        obs, _, terminated, truncated, info = env.step(op.act(obs))
+        assert (env._attached == -1).all()
+        if terminated or truncated:
+            break
+    assert info["folded"] and info["is_success"]
 
 
 def test_disturbing_the_cloth_moves_it_lets_go_and_the_operator_can_fold_again():

@@ -25,6 +25,8 @@ GRASPS: tuple[str, ...] = ("friction", "pinch")
 #: the hand's orientation counts this much against its position in the IK (a hand may tilt to reach far)
 ROT_WEIGHT = 0.1
 PINCH_REACH = 0.025  #: a closing hand pinches the nearest vertex within this distance of its fingertip centre, m
+FRICTION_IMPRATIO = 50.0  #: friction grasp: the ratio of frictional to normal constraint impedance (MuJoCo impratio)
+FRICTION_TIP = 3.0  #: friction grasp: the fingertips' sliding friction
 
 
 class NextageEnv(StageEnv):
@@ -46,8 +48,9 @@ class NextageEnv(StageEnv):
     ``cloth``: which cloths episodes draw from: ``"trained"`` (types A-C, the default), ``"untrained"``
     (D-F, held out), ``"all"``, or one type's letter; ``grasp``: ``"pinch"`` (the default: a closing hand
     attaches the nearest cloth vertex within 2.5 cm of its fingertips until it opens, like the pickers of cloth
-    benchmarks) or ``"friction"`` (the round fingertips must hold the cloth by contact friction alone; the
-    scripted operator's flat-table pinch does not hold with it yet, see the README); plus :class:`StageEnv`'s.
+    benchmarks) or ``"friction"`` (the round fingertips must hold the cloth by contact friction alone, on an
+    elliptic friction cone; the scripted operator folds 15/20 trained cloths with it, see the README); plus
+    :class:`StageEnv`'s.
     """
 
     proprio_dim = 32
@@ -101,6 +104,16 @@ class NextageEnv(StageEnv):
             for side in ARMS:
                 for pad in ("a", "b"):
                     spec.geom(f"{side}_pad_{pad}").contype = 0
+        else:
+            # a single layer held between two round tips slips on the pyramidal cone whatever the squeeze: the
+            # operator's folds went 0/12 -> 8/12 with Newton on an elliptic cone, impratio 50 (stiff, nearly
+            # slip-free friction) and tips of friction 3 with torsional and rolling friction (condim 6)
+            spec.option.cone, spec.option.solver = mujoco.mjtCone.mjCONE_ELLIPTIC, mujoco.mjtSolver.mjSOL_NEWTON
+            spec.option.impratio = FRICTION_IMPRATIO
+            for side in ARMS:
+                for pad in ("a", "b"):
+                    geom = spec.geom(f"{side}_pad_{pad}")
+                    geom.condim, geom.friction = 6, [FRICTION_TIP, 0.02, 0.001]
         for side in ARMS:
             # the pinch grasp's attachment; its cloth vertex is chosen at run time (model.eq_obj2id)
             eq = spec.add_equality(name=f"{side}_pinch", type=mujoco.mjtEq.mjEQ_CONNECT, objtype=mujoco.mjtObj.mjOBJ_BODY)
