@@ -135,6 +135,25 @@ def test_colour_jitter_keeps_range_and_changes_colours():
     assert torch.equal(train.jitter(images, 0.0, gen), images)
 
 
+def test_cosine_schedule_ends_at_a_zero_rate_and_a_bad_name_is_refused():
+    torch.manual_seed(0)
+    rates = {}
+    for schedule in ("constant", "cosine"):
+        net = torch.nn.Linear(2, 1)
+        target = torch.zeros(8, 1)
+        seen = []
+
+        def loss_of(net=net, seen=seen):
+            seen.append(float(net.weight.detach().abs().sum()))
+            return ((net(torch.ones(8, 2)) - target) ** 2).mean()
+
+        train.optimise(net, TeleopConfig(lr=0.1, lr_schedule=schedule), 0.9, 50, loss_of)
+        rates[schedule] = abs(seen[-1] - seen[-2])  # the weights' last move, which the rate scales
+    assert rates["cosine"] < 0.05 * rates["constant"]
+    with pytest.raises(ValueError, match="lr_schedule must be 'constant' or 'cosine'; got 'step'"):
+        TeleopConfig(lr_schedule="step").validate()
+
+
 # ------------------------------------------------------------------ blending and the wrapper
 def test_blend_is_equation_one():
     out, pred = np.array([1.0, -1.0, 0.5]), np.array([-0.5, 0.5, 0.5])

@@ -35,6 +35,8 @@ class TeleopConfig:
             steps of 200 and 250 on a GPU; with a 16-step window 12k TDNN steps grabbed and folded in 15/18
             held-out trials, 6k in 10/12).
         lr: Adam learning rate; dcae_beta1, tdnn_beta1: Adam's beta1 (the paper: 0.75 and 0.7).
+        lr_schedule: ``"constant"`` (the paper's plain Adam) or ``"cosine"`` (the rate falls to 0 over the steps,
+            so the net kept is not wherever the last noisy mini-batches left it).
         input_noise: Gaussian noise (in standardised units) added to the TDNN's inputs while training, so
             closed-loop generation, whose inputs drift from the demonstrations, stays on the learned motion.
         colour_jitter: share of training frames whose colour channels are permuted and saturation and
@@ -61,6 +63,7 @@ class TeleopConfig:
     lr: float = 1e-3
     dcae_beta1: float = 0.75
     tdnn_beta1: float = 0.7
+    lr_schedule: str = "constant"
     input_noise: float = 0.05
     colour_jitter: float = 0.5
     next_weight: float = 4.0
@@ -85,6 +88,8 @@ class TeleopConfig:
                 raise ValueError(f"TeleopConfig.{name} must be in [{lo}, {hi}]; got {value}.")
         if not self.lr > 0 or not 0 <= self.dcae_beta1 < 1 or not 0 <= self.tdnn_beta1 < 1:
             raise ValueError(f"TeleopConfig: lr must be > 0 and the betas in [0, 1); got {self.lr}, {self.dcae_beta1}, {self.tdnn_beta1}.")
+        if self.lr_schedule not in ("constant", "cosine"):
+            raise ValueError(f"TeleopConfig.lr_schedule must be 'constant' or 'cosine'; got {self.lr_schedule!r}.")
         if self.input_noise < 0 or not 0 <= self.colour_jitter <= 1 or self.next_weight < 0:
             raise ValueError("TeleopConfig: input_noise and next_weight must be >= 0 and colour_jitter in [0, 1].")
         if self.w_imitation < 0 or self.w_progress < 0 or not 0 < self.gamma <= 1:

@@ -90,6 +90,7 @@ def optimise(net: torch.nn.Module, config: TeleopConfig, beta1: float, steps: in
     """``steps`` Adam steps on ``loss_of()`` (a fresh mini-batch each call), within ``config.max_seconds``;
     returns each step's loss and leaves ``net`` in eval mode."""
     opt = torch.optim.Adam(net.parameters(), lr=config.lr, betas=(beta1, 0.999))
+    schedule = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(steps, 1)) if config.lr_schedule == "cosine" else None
     losses: list[float] = []
     t0 = time.perf_counter()
     net.train()
@@ -98,6 +99,8 @@ def optimise(net: torch.nn.Module, config: TeleopConfig, beta1: float, steps: in
         opt.zero_grad()
         loss.backward()
         opt.step()
+        if schedule is not None:
+            schedule.step()
         losses.append(loss.item())
         if config.max_seconds is not None and time.perf_counter() - t0 > config.max_seconds:
             break
