@@ -122,6 +122,30 @@ def append(path: Path, rec: dict) -> None:
         os.close(fd)
 
 
+def config_overrides(args) -> dict:
+    """``--set KEY=VALUE`` pairs as TeleopConfig fields (values typed as the field's default), plus the speed-up mode's."""
+    from dataclasses import fields
+
+    from stagegym.wrappers.teleop import TeleopConfig
+
+    types = {f.name: type(f.default) for f in fields(TeleopConfig)}
+    out = {"stride": 2, "predictions": 2} if args.speedup else {}
+    for pair in args.set:
+        key, sep, value = pair.partition("=")
+        if not sep or key not in types or types[key] not in (int, float, str):
+            raise SystemExit(f"--set {pair!r}: expected KEY=VALUE with KEY a TeleopConfig field of type int, float or str ({sorted(k for k, t in types.items() if t in (int, float, str))}).")
+        out[key] = types[key](value)
+    return out
+
+
+def variant(args) -> tuple[str, str]:
+    """``(tag, label)`` of this run's model: mode, demonstrations and any ``--set`` (file names and report sections)."""
+    mode = "speedup" if args.speedup else "normal"
+    sets = sorted(args.set)
+    tag = f"{mode}_{args.demos}" + "".join("_" + p.replace("=", "-") for p in sets)
+    return tag, f"{mode} mode, {args.demos} demonstrations" + "".join(", " + p for p in sets)
+
+
 def fit_model(args):
     from stagegym.data import load
     from stagegym.data.collect import collect
@@ -132,34 +156,34 @@ def fit_model(args):
     demos = data_dir / f"demos{args.demos}_s{args.train_seed}.h5"
     if not demos.exists() or len(load(demos)) != args.demos:  # a collection cut short keeps what it wrote
         collect(ENV_ID, args.demos, 0, demos, seed=args.train_seed, noise=args.noise, progress=False, env_kwargs={"cloth": "trained"}, overwrite=True)
-    tag = "speedup" if args.speedup else "normal"
-    path = data_dir / f"teleop_{tag}_{args.demos}.zip"
+    tag, _ = variant(args)
+    path = data_dir / f"teleop_{tag}.zip"
     if path.exists():
         return TeleopModel.load(path), path, {}
-    overrides = {"stride": 2, "predictions": 2} if args.speedup else {}
+    overrides = config_overrides(args)
     t0 = time.perf_counter()
     model = TeleopModel(TeleopConfig(seed=args.seed, **overrides)).fit(load(demos))
     seconds = time.perf_counter() - t0
     model.save(path)
     fit = {"fit_seconds": seconds, "dcae_loss": model.losses["dcae"][-1], "tdnn_loss": model.losses["tdnn"][-1]}
-    (data_dir / f"teleop_{tag}_{args.demos}.fit.json").write_text(json.dumps(fit))
+    (data_dir / f"teleop_{tag}.fit.json").write_text(json.dumps(fit))
     return model, path, fit
 
 
-def reward_quality(model, args, mode: str) -> None:
-    """Held-out reward quality of the model (written once per mode next to the data: ``quality_<mode>.md``)."""
+def reward_quality(model, args, tag: str) -> None:
+    """Held-out reward quality of the model (written once per variant next to the data: ``quality_<tag>.md``)."""
     from stagegym.data import load
     from stagegym.data.collect import collect
     from stagegym.wrappers import quality
 
-    out = Path(args.data_dir) / f"quality_{mode}.md"
+    out = Path(args.data_dir) / f"quality_{tag}.md"
     if out.exists():
         return
     path = Path(args.data_dir) / f"heldout{args.quality}_s70000.h5"
     if not path.exists() or len(load(path)) != 2 * args.quality:
         collect(ENV_ID, args.quality, args.quality, path, seed=70_000, noise=args.noise, progress=False, env_kwargs={"cloth": "trained"}, overwrite=True)
     report = quality.evaluate(model, load(path), train_seeds=model.train_seeds)
-    out.write_text(report.markdown(f"teleop-replay reward, held-out trained-cloth episodes ({mode} mode)"))
+    out.write_text(report.markdown(f"teleop-replay reward, held-out trained-cloth episodes ({tag})"))
 
 
 def main() -> None:
@@ -174,6 +198,7 @@ def main() -> None:
     ap.add_argument("--noise", type=float, default=0.05, help="the operator's action noise in the demonstrations")
     ap.add_argument("--speedup", action="store_true", help="the paper's speed-up mode: demos subsampled by 2, predict twice, execute once")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a TeleopConfig field for the model (repeatable), e.g. lr_schedule=cosine")
     ap.add_argument("--no-expert", action="store_true")
     ap.add_argument("--quality", type=int, default=12, help="held-out expert episodes (and as many negatives) for the reward's quality; 0 skips it")
     ap.add_argument("--videos", action="store_true", help="also film the first trial of each cell and the first disturbed one (mp4 + gif in DATA_DIR/videos)")
@@ -185,8 +210,12 @@ def main() -> None:
     torch.set_num_threads(1)
     model, model_path, _ = fit_model(args)
     mode = "speedup" if args.speedup else "normal"
+    tag, label = variant(args)
+    sets = "".join("/" + p for p in sorted(args.set))
     jsonl = Path(args.out + ".jsonl")
     done = load_records(jsonl)
+    # the operator does not depend on the model: one trial per cloth and seed serves every variant
+    operated = {(r["cloth"], r["seed"]) for r in done.values() if r["who"] == "operator" and not r["disturbed"]}
     plan = []
     for types in (TRAINED, UNTRAINED):
         for ti, cloth in enumerate(types):
@@ -199,18 +228,18 @@ def main() -> None:
     for cloth, seed, shift in plan:
         runs = [("teleop", False)] + ([] if args.no_expert or shift is not None else [("operator", True)])
         for who, expert in runs:
-            key = f"{who}/{mode if not expert else 'operator'}/{args.demos}/{cloth}/{seed}/{'moved' if shift is not None else 'still'}"
-            if key in done:
+            key = f"{who}/{mode if not expert else 'operator'}/{args.demos}{sets if not expert else ''}/{cloth}/{seed}/{'moved' if shift is not None else 'still'}"
+            if key in done or (expert and (cloth, seed) in operated):
                 continue
             disturb = (args.disturb_step, *shift) if shift is not None else None
             rec = run_trial(model, cloth, seed, expert=expert, disturb=disturb)
-            rec.update(key=key, who=who, mode=mode if not expert else "operator", demos=args.demos, cloth=cloth, seed=seed,
+            rec.update(key=key, who=who, mode=mode if not expert else "operator", variant=label if not expert else "operator", demos=args.demos, cloth=cloth, seed=seed,
                        cell="trained" if cloth in TRAINED else "untrained", disturbed=shift is not None, model=str(model_path))  # fmt: skip
             append(jsonl, rec)
             done[key] = rec
             print(f"{key}: grabbed={rec['grabbed']} folded={rec['folded']} success={rec['success']} area={rec['area_changed']:.3f} steps={rec['steps']}", flush=True)
     if args.quality > 0:
-        reward_quality(model, args, mode)
+        reward_quality(model, args, tag)
     if args.videos:
         from stagegym.bench.rollout_video import RolloutRecorder
 
@@ -218,8 +247,8 @@ def main() -> None:
         for cloth, seed, shift in firsts:
             recorder = RolloutRecorder()
             rec = run_trial(model, cloth, seed, disturb=(args.disturb_step, *shift) if shift is not None else None, recorder=recorder)
-            stem = f"teleop_{mode}_{cloth}_{seed}{'_moved' if shift is not None else ''}"
-            title = f"teleop-replay ({mode}), cloth {cloth}{', moved at step %d' % args.disturb_step if shift is not None else ''}: folded={rec['folded']}"
+            stem = f"teleop_{tag}_{cloth}_{seed}{'_moved' if shift is not None else ''}"
+            title = f"teleop-replay ({label}), cloth {cloth}{', moved at step %d' % args.disturb_step if shift is not None else ''}: folded={rec['folded']}"
             print(recorder.write(Path(args.data_dir) / "videos", stem, title=title, reward_label="env reward")["mp4"], flush=True)
     from report_table3 import write_report  # noqa: E402  (benchmarks/nextage/report_table3.py)
 
