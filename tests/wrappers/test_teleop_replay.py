@@ -154,6 +154,27 @@ def test_cosine_schedule_ends_at_a_zero_rate_and_a_bad_name_is_refused():
         TeleopConfig(lr_schedule="step").validate()
 
 
+def test_an_ensemble_averages_its_members_and_survives_a_save(ds, tmp_path):
+    from stagegym.wrappers.teleop.nets import TDNNEnsemble
+
+    two = TeleopModel(TeleopConfig(**TINY, ensemble=2)).fit(ds)
+    assert isinstance(two.tdnn, TDNNEnsemble) and len(two.tdnn.members) == 2
+    wins = torch.randn(5, TINY["window"], TINY["features"] + 14)
+    with torch.no_grad():
+        a, b = (m(wins) for m in two.tdnn.members)
+        assert not torch.allclose(a, b)  # members start and sample apart
+        assert torch.allclose(two.tdnn(wins), (a + b) / 2)
+    path = tmp_path / "two.zip"
+    two.save(path)
+    back = TeleopModel.load(path)
+    window = np.random.default_rng(0).normal(size=(3, TINY["window"], TINY["features"] + 14)).astype(np.float32)
+    assert np.array_equal(back.predict(window), two.predict(window))
+    # one member keeps the plain network's weight names: a single-network file reads as before
+    assert TeleopConfig(**TINY).ensemble == 1
+    with pytest.raises(ValueError, match=r"ensemble must be in \[1, 16\]; got 0"):
+        TeleopConfig(ensemble=0).validate()
+
+
 # ------------------------------------------------------------------ blending and the wrapper
 def test_blend_is_equation_one():
     out, pred = np.array([1.0, -1.0, 0.5]), np.array([-0.5, 0.5, 0.5])

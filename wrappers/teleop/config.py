@@ -43,6 +43,9 @@ class TeleopConfig:
             brightness changed (the DCAE and the TDNN's features), so a cloth of an unseen colour still
             reads as a cloth.
         next_weight: extra weight of the window's newest row (the prediction) in the TDNN loss.
+        ensemble: TDNNs fitted from different initialisations and mini-batch draws on the same windows, their
+            reconstructions averaged (1: the paper's single network). Closed-loop generation compounds one
+            network's idiosyncratic errors; an average of a few cancels part of them.
         w_imitation, w_progress: weights of the reward's two terms; gamma: discount of the progress term.
         neighbours: demonstration rows averaged for the progress estimate.
         seed: initialisation and sampling; max_seconds: stop each network's training after this long.
@@ -67,6 +70,7 @@ class TeleopConfig:
     input_noise: float = 0.05
     colour_jitter: float = 0.5
     next_weight: float = 4.0
+    ensemble: int = 1
     w_imitation: float = 0.1
     w_progress: float = 1.0
     gamma: float = 0.99
@@ -82,7 +86,7 @@ class TeleopConfig:
             raise ValueError(f"TeleopConfig.channels must be 1-5 widths in 1-512; got {self.channels}.")
         for name, lo, hi in (("hidden", 1, 4096), ("features", 1, 512), ("window", 2, 200), ("tdnn_middle", 1, 4096),
                              ("stride", 1, 8), ("predictions", 1, 8), ("dcae_steps", 0, 10**7), ("tdnn_steps", 1, 10**7),
-                             ("dcae_batch", 1, 10**5), ("tdnn_batch", 1, 10**5), ("neighbours", 1, 1000)):  # fmt: skip
+                             ("dcae_batch", 1, 10**5), ("tdnn_batch", 1, 10**5), ("neighbours", 1, 1000), ("ensemble", 1, 16)):  # fmt: skip
             value = getattr(self, name)
             if not lo <= value <= hi:
                 raise ValueError(f"TeleopConfig.{name} must be in [{lo}, {hi}]; got {value}.")

@@ -29,7 +29,7 @@ import torch
 from stagegym.contracts import RewardModel, RewardOutput, RewardState
 from stagegym.wrappers.model_file import FittedOn
 from stagegym.wrappers.teleop.config import MOTORS, TeleopConfig
-from stagegym.wrappers.teleop.nets import DCAE, TDNN
+from stagegym.wrappers.teleop.nets import DCAE, make_tdnn
 from stagegym.wrappers.teleop import train
 
 
@@ -43,7 +43,7 @@ class TeleopModel(RewardModel):
         self.config = config if config is not None else TeleopConfig()
         self.config.validate()
         self.dcae = DCAE(self.config).eval()
-        self.tdnn = TDNN(self.config).eval()
+        self.tdnn = make_tdnn(self.config).eval()
         #: standardisation of a row: mean and std of the features, then of the motor signals
         self.mean = np.zeros(self.config.row, np.float32)
         self.std = np.ones(self.config.row, np.float32)

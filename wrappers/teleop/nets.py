@@ -81,6 +81,22 @@ class TDNN(nn.Module):
         return self.net(windows.flatten(1)).view(-1, self.window, self.row)
 
 
+class TDNNEnsemble(nn.Module):
+    """``config.ensemble`` TDNNs whose reconstructions are averaged (one network's weights keep a plain TDNN's names)."""
+
+    def __init__(self, config: TeleopConfig, members: list[TDNN] | None = None) -> None:
+        super().__init__()
+        self.members = nn.ModuleList(members if members is not None else [TDNN(config) for _ in range(config.ensemble)])
+
+    def forward(self, windows: torch.Tensor) -> torch.Tensor:
+        return torch.stack([m(windows) for m in self.members]).mean(dim=0)
+
+
+def make_tdnn(config: TeleopConfig) -> nn.Module:
+    """The TDNN of ``config``: one network, or an averaging ensemble of ``config.ensemble``."""
+    return TDNN(config) if config.ensemble == 1 else TDNNEnsemble(config)
+
+
 def weights(net: nn.Module, prefix: str) -> dict[str, np.ndarray]:
     """The network's state dict as named float32/int64 arrays (batch norm's counters included)."""
     return {f"{prefix}{k}": v.detach().cpu().numpy().copy() for k, v in net.state_dict().items()}

@@ -11,7 +11,7 @@ import numpy as np
 import torch
 
 from stagegym.wrappers.teleop.config import MOTORS, TeleopConfig
-from stagegym.wrappers.teleop.nets import DCAE, TDNN
+from stagegym.wrappers.teleop.nets import DCAE, TDNN, TDNNEnsemble
 
 
 @dataclass
@@ -156,25 +156,35 @@ def copied_forward(windows_: torch.Tensor) -> torch.Tensor:
     return inp
 
 
-def train_tdnn(config: TeleopConfig, versions: list[np.ndarray]) -> tuple[TDNN, list[float]]:
+def train_tdnn(config: TeleopConfig, versions: list[np.ndarray]) -> tuple[torch.nn.Module, list[float]]:
     """Fit the TDNN on windows (``versions``: the same windows from differently jittered frames, one picked
-    per sample): reconstruct the window from its copied-forward input plus noise, newest row weighted up."""
-    torch.manual_seed(config.seed + 1)
-    gen = torch.Generator().manual_seed(config.seed + 1)
-    net = TDNN(config)
+    per sample): reconstruct the window from its copied-forward input plus noise, newest row weighted up.
+    With ``config.ensemble > 1`` each member is fitted the same way from its own seed; the losses returned
+    are the members' mean per step."""
     data = torch.as_tensor(np.stack(versions))  # (V, M, window, row)
     count = data.shape[1]
     n = max(min(config.tdnn_batch, count), 2)
+    members, runs = [], []
+    for k in range(config.ensemble):
+        seed = config.seed + 1 + 1000 * k
+        torch.manual_seed(seed)
+        gen = torch.Generator().manual_seed(seed)
+        net = TDNN(config)
 
-    def loss_of() -> torch.Tensor:
-        idx = torch.randint(count, (n,), generator=gen)
-        ver = torch.randint(data.shape[0], (n,), generator=gen)
-        target = data[ver, idx]
-        inp = copied_forward(target) + config.input_noise * torch.randn(target.shape, generator=gen)
-        err = (net(inp) - target) ** 2
-        return err.mean() + config.next_weight * err[:, -1].mean()
+        def loss_of(net=net, gen=gen) -> torch.Tensor:
+            idx = torch.randint(count, (n,), generator=gen)
+            ver = torch.randint(data.shape[0], (n,), generator=gen)
+            target = data[ver, idx]
+            inp = copied_forward(target) + config.input_noise * torch.randn(target.shape, generator=gen)
+            err = (net(inp) - target) ** 2
+            return err.mean() + config.next_weight * err[:, -1].mean()
 
-    return net, optimise(net, config, config.tdnn_beta1, config.tdnn_steps, loss_of)
+        runs.append(optimise(net, config, config.tdnn_beta1, config.tdnn_steps, loss_of))
+        members.append(net)
+    if config.ensemble == 1:
+        return members[0], runs[0]
+    steps = min(len(r) for r in runs)
+    return TDNNEnsemble(config, members).eval(), [float(np.mean([r[i] for r in runs])) for i in range(steps)]
 
 
 __all__ = ["Sequences", "copied_forward", "encode", "jitter", "optimise", "resize", "sequences", "to_tensor", "train_dcae", "train_tdnn", "windows"]
