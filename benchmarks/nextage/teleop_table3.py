@@ -37,6 +37,7 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 ENV_ID = "stagegym/ClothFold-v0"
 TRAINED, UNTRAINED = ("A", "B", "C"), ("D", "E", "F")
+NOISE = 0.05  #: the operator's default action noise in the demonstrations
 
 
 def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
@@ -138,10 +139,16 @@ def config_overrides(args) -> dict:
     return out
 
 
+def settings(args) -> list[str]:
+    """What sets this run's model apart beyond mode and demonstration count: the demonstrations' action noise
+    where it is not the default, then the ``--set`` pairs (part of record keys and file names)."""
+    return ([f"noise={args.noise:g}"] if args.noise != NOISE else []) + sorted(args.set)
+
+
 def variant(args) -> tuple[str, str]:
-    """``(tag, label)`` of this run's model: mode, demonstrations and any ``--set`` (file names and report sections)."""
+    """``(tag, label)`` of this run's model: mode, demonstrations and its settings (file names and report sections)."""
     mode = "speedup" if args.speedup else "normal"
-    sets = sorted(args.set)
+    sets = settings(args)
     tag = f"{mode}_{args.demos}" + "".join("_" + p.replace("=", "-") for p in sets)
     return tag, f"{mode} mode, {args.demos} demonstrations" + "".join(", " + p for p in sets)
 
@@ -153,7 +160,7 @@ def fit_model(args):
 
     data_dir = Path(args.data_dir)
     data_dir.mkdir(parents=True, exist_ok=True)
-    demos = data_dir / f"demos{args.demos}_s{args.train_seed}.h5"
+    demos = data_dir / f"demos{args.demos}_s{args.train_seed}{'' if args.noise == NOISE else f'_n{args.noise:g}'}.h5"
     if not demos.exists() or len(load(demos)) != args.demos:  # a collection cut short keeps what it wrote
         collect(ENV_ID, args.demos, 0, demos, seed=args.train_seed, noise=args.noise, progress=False, env_kwargs={"cloth": "trained"}, overwrite=True)
     tag, _ = variant(args)
@@ -181,7 +188,7 @@ def reward_quality(model, args, tag: str) -> None:
         return
     path = Path(args.data_dir) / f"heldout{args.quality}_s70000.h5"
     if not path.exists() or len(load(path)) != 2 * args.quality:
-        collect(ENV_ID, args.quality, args.quality, path, seed=70_000, noise=args.noise, progress=False, env_kwargs={"cloth": "trained"}, overwrite=True)
+        collect(ENV_ID, args.quality, args.quality, path, seed=70_000, noise=NOISE, progress=False, env_kwargs={"cloth": "trained"}, overwrite=True)
     report = quality.evaluate(model, load(path), train_seeds=model.train_seeds)
     out.write_text(report.markdown(f"teleop-replay reward, held-out trained-cloth episodes ({tag})"))
 
@@ -195,7 +202,7 @@ def main() -> None:
     ap.add_argument("--disturb", type=int, default=9, help="disturbed trials (trained cloths)")
     ap.add_argument("--disturb-step", type=int, default=8)
     ap.add_argument("--shift", type=float, default=0.04)
-    ap.add_argument("--noise", type=float, default=0.05, help="the operator's action noise in the demonstrations")
+    ap.add_argument("--noise", type=float, default=NOISE, help="the operator's action noise in the demonstrations")
     ap.add_argument("--speedup", action="store_true", help="the paper's speed-up mode: demos subsampled by 2, predict twice, execute once")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a TeleopConfig field for the model (repeatable), e.g. lr_schedule=cosine")
@@ -211,7 +218,7 @@ def main() -> None:
     model, model_path, _ = fit_model(args)
     mode = "speedup" if args.speedup else "normal"
     tag, label = variant(args)
-    sets = "".join("/" + p for p in sorted(args.set))
+    sets = "".join("/" + p for p in settings(args))
     jsonl = Path(args.out + ".jsonl")
     done = load_records(jsonl)
     # the operator does not depend on the model: one trial per cloth and seed serves every variant

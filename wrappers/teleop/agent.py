@@ -24,7 +24,8 @@ class TeleopReplayAgent(Agent):
     """Imitation by online generation (the cloth-folding paper): no reinforcement, the demonstrated motion replayed.
 
     Arguments (``agent_kwargs``): ``episodes`` demonstrations of the scripted operator (``budget.extras["demos"]``
-    overrides it) with action ``noise``, recorded from seeds ``demo_seed`` on (default ``300_000 + 1000 * seed``) on
+    overrides it) with action ``noise`` (70 and 0.15 by default: the best of the settings compared in
+    ``benchmarks/nextage/teleop_selection.jsonl``; the operator's noisy steps show the recoveries), recorded from seeds ``demo_seed`` on (default ``300_000 + 1000 * seed``) on
     the run's env, or on its twin with ``cloth=demo_cloth`` (``"trained"``: demonstrations on the trained cloths,
     evaluation on the run's, e.g. the untrained ones, the paper's Table III);
     or ``data``, a recorded dataset; or ``model_path``, a fitted model file (nothing is trained). Any
@@ -38,8 +39,8 @@ class TeleopReplayAgent(Agent):
 
     def __init__(
         self,
-        episodes: int = 30,
-        noise: float = 0.0,
+        episodes: int = 70,
+        noise: float = 0.15,
         demo_seed: int | None = None,
         demo_cloth: str | None = None,
         data: str | None = None,
