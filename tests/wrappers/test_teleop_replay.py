@@ -171,6 +171,9 @@ def test_an_ensemble_averages_its_members_and_survives_a_save(ds, tmp_path):
     assert np.array_equal(back.predict(window), two.predict(window))
     # one member keeps the plain network's weight names: a single-network file reads as before
     assert TeleopConfig(**TINY).ensemble == 1
+    single = TeleopModel(TeleopConfig(**TINY)).tdnn
+    assert type(single) is train.TDNN and all(k.startswith("net.") for k in single.state_dict())
+    assert all(k.startswith("members.") for k in two.tdnn.state_dict())
     with pytest.raises(ValueError, match=r"ensemble must be in \[1, 16\]; got 0"):
         TeleopConfig(ensemble=0).validate()
 

@@ -82,7 +82,8 @@ class TDNN(nn.Module):
 
 
 class TDNNEnsemble(nn.Module):
-    """``config.ensemble`` TDNNs whose reconstructions are averaged (one network's weights keep a plain TDNN's names)."""
+    """``config.ensemble`` TDNNs whose reconstructions are averaged (:func:`make_tdnn` builds one only for an
+    ensemble of two or more, so a single network keeps a plain TDNN's weight names)."""
 
     def __init__(self, config: TeleopConfig, members: list[TDNN] | None = None) -> None:
         super().__init__()
