@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import argparse
 import csv
+import os
+import subprocess
 import time
 from pathlib import Path
 
@@ -47,6 +49,7 @@ def main() -> None:
     parser.add_argument("--reps", type=int, default=100)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
+    load_start = os.getloadavg()[0]
     model = BODAReward.load(args.model)
     env = gym.make(model.env_id, obs_mode="pixels", **model.env_kwargs())
     obs, _ = env.reset(seed=0)
@@ -73,6 +76,10 @@ def main() -> None:
             s = best_of(lambda: model.score(batch, state), args.rounds, max(args.reps // b, 5)) / b
             what = "BODA score, every frame judged" if judged else "BODA score (C_s only, below alpha)"
             rows.append({"what": what, "batch": b, "us_per_frame": 1e6 * s, "overhead": s / step_s})
+    load_end = os.getloadavg()[0]
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=HERE).stdout.strip()
+    for r in rows:
+        r.update({"load_start": load_start, "load_end": load_end, "cores": os.cpu_count(), "torch": torch.__version__, "commit": commit})
     out_csv = HERE / "boda_speed.csv"
     with out_csv.open("w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
@@ -85,7 +92,8 @@ def main() -> None:
         "|---|---|---|---|",
         *[f"| {r['what']} | {r['batch']} | {r['us_per_frame']:.0f} | {100 * r['overhead']:.1f} % |" for r in rows],
         "",
-        "Goal: under 30 % overhead at 64x64. Measured on a shared 2-core machine; the ratio is the figure, not the times.",
+        f"Goal: under 30 % overhead at 64x64. {os.cpu_count()} cores, load average (1 min) {load_start:.2f} at the start and "
+        f"{load_end:.2f} at the end, torch {torch.__version__}, commit {commit}; the ratio is the figure, not the times.",
     ]
     (HERE / "boda_speed.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
