@@ -108,6 +108,91 @@ def test_stage_filter_monotone_hysteresis_and_smoothing():
     assert smooth.tolist()[:6] == [0, 0, 0, 1, 1, 1]
 
 
+def test_stage_order_filter_posterior_by_hand():
+    """Two stages, advance 0.5, floor 0.1: the reset frame is stage 0 whatever it shows; each later
+    frame takes one step of the chain, then weighs in ((1 - floor) p + floor / S)."""
+    f = StageFilter(2, hmm_advance=0.5, hmm_floor=0.1)
+    probs = np.array([[0.2, 0.8], [0.2, 0.8], [1.0, 0.0]])
+    stages, post = f.run(probs)
+    np.testing.assert_allclose(post[0], [1.0, 0.0])
+    e = 0.9 * probs[1] + 0.05
+    b1 = np.array([0.5, 0.5]) * e
+    b1 /= b1.sum()
+    np.testing.assert_allclose(post[1], b1)  # [0.2 * 0.9 + 0.05, 0.8 * 0.9 + 0.05] / 1: 0.23, 0.77
+    np.testing.assert_allclose(post[1], [0.23, 0.77])
+    prior = np.array([b1[0] * 0.5, b1[0] * 0.5 + b1[1]])  # the last stage keeps its own
+    b2 = prior * (0.9 * probs[2] + 0.05)
+    np.testing.assert_allclose(post[2], b2 / b2.sum())
+    assert stages.tolist() == [0, 1, 0]
+
+
+def test_stage_order_filter_never_jumps_or_falls_back():
+    """A lone frame of a later stage does not move the estimate; stage 1 reached stays reached while
+    the frames look like stage 0 again (the latched ground truth after an empty-handed drag)."""
+    eye = np.eye(3) * 0.98 + 0.02 / 3
+    spike = eye[[0, 0, 2, 0, 0]]
+    assert StageFilter(3).run(spike)[0].tolist() == [0, 0, 2, 0, 0]
+    assert StageFilter(3, hmm_advance=0.05).run(spike)[0].tolist() == [0, 0, 0, 0, 0]
+    back = eye[[0, 0] + [1] * 10 + [0] * 4]
+    stages, post = StageFilter(3, hmm_advance=0.05).run(back)
+    assert stages.tolist() == [0, 0] + [1] * 14
+    assert (post[4:, 0] < 1e-3).all() and np.allclose(post.sum(1), 1.0)
+    # a batch of episodes side by side, each with its own belief
+    f = StageFilter(3, hmm_advance=0.05)
+    state = f.init_state(2)
+    assert state["filter_belief"].shape == (2, 3) and "filter_belief" not in StageFilter(3).init_state(2)
+    rows = []
+    for t in range(len(back)):
+        st, _, state = f.step(np.stack([back[t], spike[min(t, 4)]]), state)
+        rows.append(st)
+    assert np.stack(rows)[:, 0].tolist() == stages.tolist() and np.stack(rows)[:5, 1].tolist() == [0, 0, 0, 0, 0]
+    with pytest.raises(KeyError, match="filter_belief"):
+        f.step(back[:1], StageFilter(3).init_state(1))
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"hmm_advance": 0.0}, r"hmm_advance=0.0 must be None \(no stage-order filter\) or a probability in \(0, 1\)"),
+        ({"hmm_advance": 1.0}, "hmm_advance=1.0 must be None"),
+        ({"hmm_advance": "0.1"}, "hmm_advance='0.1' must be None"),
+        ({"hmm_advance": 0.1, "hmm_floor": 0.0}, r"hmm_floor=0.0 must be in \(0, 1\]"),
+        ({"hmm_floor": 1.5}, "hmm_floor=1.5 must be in"),
+    ],
+)
+def test_stage_order_filter_settings_are_checked(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        StageTerminalConfig(**kwargs)
+    with pytest.raises(ValueError, match=match):
+        StageFilter(3, **kwargs)
+
+
+def test_stage_order_filter_scores_online_like_offline_and_survives_a_save(model, ds, tmp_path):
+    ep = ds[0]
+    plain = model.score_episode(_obs(ep))
+    model.set_options(hmm_advance=0.1)
+    try:
+        offline = model.score_episode(_obs(ep))
+        state = model.init_state(1)
+        stages, potentials = [], []
+        for t in range(ep.num_frames):
+            out, state = model.score({"pixels": ep.pixels[t : t + 1], "depth": ep.depth[t : t + 1]}, state)
+            stages.append(out.stage[0])
+            potentials.append(out.potential[0])
+        np.testing.assert_array_equal(stages, offline.stage)
+        np.testing.assert_allclose(potentials, offline.potential, atol=1e-12)
+        assert offline.stage[0] == 0 and (np.diff(offline.stage) >= 0).all() and (np.diff(offline.stage) <= 1).all()
+        path = tmp_path / "hmm.zip"
+        model.save(path)
+        again = StageTerminalModel.load(path)
+        assert again.config.hmm_advance == 0.1 and again.config.hmm_floor == 0.01
+        np.testing.assert_allclose(again.score_episode(_obs(ep)).potential, offline.potential)
+    finally:
+        model.set_options(hmm_advance=None)
+    np.testing.assert_allclose(model.score_episode(_obs(ep)).potential, plain.potential)
+    assert StageTerminalConfig().hmm_advance is None  # off unless asked for: today's scores stay as they were
+
+
 def test_potential_form_is_the_default_and_telescopes(model, ds):
     """r_0 = 0 at the reset frame, r_t = gamma * Phi_t - Phi_{t-1} with Phi = (value + progress +
     terminal) / (S + 1) in [0, 1]: the return is Phi_T - Phi_0 less (1 - gamma) per step of Phi held."""

@@ -7,6 +7,7 @@ from dataclasses import asdict, dataclass, field
 from typing import Any
 
 from stagegym.wrappers.features import make_feature
+from stagegym.wrappers.stage_terminal.filter import check_hmm
 from stagegym.wrappers.model_file import ModelFileError  # the one error of every model file, re-exported here
 
 MODEL_FORMAT = "stagegym-stage-terminal"
@@ -54,6 +55,11 @@ class StageTerminalConfig:
         stage_reward: ``expected`` or ``hard``; terminal_reward: ``hard`` or ``prob``.
         smoothing: window (frames) of the moving average of stage probabilities (1: none).
         monotone, hysteresis: stage-order logic (see the module docstring).
+        hmm_advance, hmm_floor: the stage-order filter (:class:`~stagegym.wrappers.stage_terminal.filter.StageFilter`):
+            with ``hmm_advance`` a probability in (0, 1) the stage estimate is the forward posterior of a
+            left-to-right chain over the stages (start in stage 0, move on by one with that chance per
+            frame, never back), fed the classifier's probabilities mixed with ``hmm_floor`` of uniform;
+            None (the default): the classifier's probabilities as they are.
         train_kinds: episode kinds to train on (None: all, negatives included).
         knn_neighbors, svm_c, rf_trees, rf_max_depth: classifier settings.
         siamese_stack, siamese_steps: the Siamese terminal network's frame stack and training steps.
@@ -79,6 +85,8 @@ class StageTerminalConfig:
     smoothing: int = 1
     monotone: bool = False
     hysteresis: int = 3
+    hmm_advance: float | None = None
+    hmm_floor: float = 0.01
     train_kinds: list[str] | None = None
     knn_neighbors: int = 5
     svm_c: float = 10.0
@@ -90,7 +98,7 @@ class StageTerminalConfig:
     blas_threads: int | None = 1
 
     #: options that change how a fitted model scores, not what it learned (make_stage_terminal kwargs)
-    RUNTIME = ("w_stage", "w_terminal", "reward", "gamma", "stage_reward", "terminal_reward", "smoothing", "monotone", "hysteresis", "blas_threads")
+    RUNTIME = ("w_stage", "w_terminal", "reward", "gamma", "stage_reward", "terminal_reward", "smoothing", "monotone", "hysteresis", "hmm_advance", "hmm_floor", "blas_threads")
 
     def __post_init__(self) -> None:
         if self.classifier not in CLASSIFIERS:
@@ -109,6 +117,7 @@ class StageTerminalConfig:
             raise ValueError(f"terminal_reward={self.terminal_reward!r} must be 'hard' or 'prob'")
         if self.smoothing < 1 or self.hysteresis < 1:
             raise ValueError(f"smoothing and hysteresis must be >= 1, got {self.smoothing}, {self.hysteresis}")
+        check_hmm(self.hmm_advance, self.hmm_floor)
         if self.select_k is None:
             self.select_k = DEFAULT_SELECT_K.get(self.feature)
         if self.select_k == 0:

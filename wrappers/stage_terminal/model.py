@@ -197,7 +197,7 @@ class StageTerminalModel(RewardModel):
 
     def _filter(self, config: StageTerminalConfig | None = None) -> StageFilter:
         cfg = config or self.config
-        return StageFilter(max(self.num_stages, 1), cfg.smoothing, cfg.monotone, cfg.hysteresis)
+        return StageFilter(max(self.num_stages, 1), cfg.smoothing, cfg.monotone, cfg.hysteresis, cfg.hmm_advance, cfg.hmm_floor)
 
     def init_state(self, batch: int = 1) -> RewardState:
         state = reward_state(self._filter(), batch)
@@ -207,7 +207,7 @@ class StageTerminalModel(RewardModel):
 
     def set_options(self, **options: Any) -> StageTerminalModel:
         """Change how the fitted model scores (weights, reward kind, smoothing, stage order); states
-        made before a change of ``smoothing`` or ``hysteresis`` no longer fit (call init_state again)."""
+        made before a change of ``smoothing``, ``hysteresis`` or ``hmm_advance`` no longer fit (call init_state again)."""
         unknown = sorted(set(options) - set(StageTerminalConfig.RUNTIME))
         if unknown:
             raise TypeError(f"unknown stage-terminal options {unknown}; these can be set on a fitted model: {list(StageTerminalConfig.RUNTIME)}")
