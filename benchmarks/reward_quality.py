@@ -7,13 +7,16 @@ of noisier experts (noise 0.3 and 1.0, 3 episodes each, recorded once per task a
 cell), with :func:`stagegym.wrappers.quality.evaluate`: live stage accuracy, VOC, worst-kind AUROC of
 the returns, whether every expert episode out-earns every failure, Kendall tau over the ladder and
 EPIC to the simulator's potential. The reward is the default (potential form, gamma 0.99); the
-``--proprio`` cells add the arm's own state to the image features (``proprio=True``).
+``--proprio`` cells add the arm's own state to the image features (``proprio=True``). ``--set KEY=VALUE``
+(repeatable) changes a :class:`StageTerminalConfig` field for every cell of the run, and ``--label`` names
+those cells: they are new rows beside the plain ones (``--set hmm_advance=0.2 --label "stage HMM 0.2"``:
+the stage-order filter). Choose such settings on held-out seeds other than these (``--data-dir`` holds them).
 
 Datasets are made with `stagegym demos collect` if missing; each finished cell is appended to the
 JSONL at once, so a killed run resumes where it stopped. Writes ``reward_quality.jsonl`` and the
 markdown table ``reward_quality.md`` next to this script.
 
-Run: ``.venv/bin/python benchmarks/reward_quality.py [--data-dir /tmp/q] [--features hog,depth,cnn,tcn]``
+Run: ``.venv/bin/python benchmarks/reward_quality.py [--data-dir /tmp/q] [--features hog,depth,cnn,tcn] [--set KEY=VALUE --label NAME]``
 (tens of minutes on 2 cores: the CNN and TCN cells dominate).
 """
 
@@ -50,8 +53,14 @@ def main() -> None:
     ap.add_argument("--features", default="hog,depth,cnn,tcn")
     ap.add_argument("--classifiers", default="knn,svm,rf")
     ap.add_argument("--proprio", default="hog:rf,hog:svm", help="feature:classifier cells also fitted with proprio=True ('' for none)")
+    ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                    help="a StageTerminalConfig field for every cell of this run (JSON value, else a string); repeatable, needs --label")
+    ap.add_argument("--label", default="", help="names the cells of this run's --set options (their rows are kept apart from the plain ones)")
     ap.add_argument("--out", type=Path, default=HERE / "reward_quality.jsonl")
     args = ap.parse_args()
+    options = parse_overrides(args.overrides)
+    if options and not args.label:
+        ap.error("--set needs --label: the table must say which rows carry the changed settings")
 
     import torch
 
@@ -66,7 +75,7 @@ def main() -> None:
         for line in args.out.read_text().splitlines():
             try:
                 r = json.loads(line)
-                done.add((r["env"], r["feature"], r["classifier"], bool(r.get("proprio", False))))
+                done.add((r["env"], r["feature"], r["classifier"], bool(r.get("proprio", False)), r.get("label", "")))
             except (json.JSONDecodeError, KeyError):
                 continue
     for env in args.envs.split(","):
@@ -76,26 +85,52 @@ def main() -> None:
         cells = [(f, c, False) for f in args.features.split(",") for c in args.classifiers.split(",")]
         cells += [(*cell.split(":"), True) for cell in args.proprio.split(",") if cell]
         for feat, clf, proprio in cells:
-                if (env, feat, clf, proprio) in done:
+                if (env, feat, clf, proprio, args.label) in done:
                     continue
                 if ladder is None:
                     ladder = noisy_expert_episodes(held, (0.3, 1.0), 3, avoid=train.seed_ranges)
                 t0 = time.perf_counter()
-                model = StageTerminalModel(StageTerminalConfig(feature=feat, classifier=clf, proprio=proprio)).fit(train)
+                model = StageTerminalModel(StageTerminalConfig(feature=feat, classifier=clf, proprio=proprio, **options)).fit(train)
                 t1 = time.perf_counter()
                 rep = evaluate(model, held, extra=ladder, train_seeds=model.train_seeds)
-                row = {"env": env, "feature": feat, "classifier": clf, "proprio": proprio, "fit_s": t1 - t0, "eval_s": time.perf_counter() - t1, **rep.summary()}
+                row = {"env": env, "feature": feat, "classifier": clf, "proprio": proprio, **({"label": args.label, "options": options} if args.label else {}), "fit_s": t1 - t0, "eval_s": time.perf_counter() - t1, **rep.summary()}
                 with args.out.open("a") as f:
                     f.write(json.dumps(row) + "\n")
-                print(f"{env:12s} {feat:5s} {clf:3s} {'+state' if proprio else '      '} acc {rep.stage_accuracy:.3f} VOC {rep.voc:.3f} AUROC {rep.auroc_min:.3f} "
+                print(f"{env:12s} {feat:5s} {clf:3s} {'+state' if proprio else '      '} {args.label} acc {rep.stage_accuracy:.3f} VOC {rep.voc:.3f} AUROC {rep.auroc_min:.3f} "
                       f"above {rep.expert_above_all} tau {rep.kendall:.3f} EPIC {rep.epic:.3f} ({t1 - t0:.0f}+{time.perf_counter() - t1:.0f} s)", flush=True)  # fmt: skip
     write_markdown(args.out, args.out.with_suffix(".md"))
+
+
+def parse_overrides(pairs: list[str]) -> dict:
+    """``KEY=VALUE`` pairs as StageTerminalConfig fields (values read as JSON, else kept as strings),
+    checked by building a config from them."""
+    from dataclasses import fields
+
+    from stagegym.wrappers.stage_terminal import StageTerminalConfig
+
+    known = {f.name for f in fields(StageTerminalConfig)}
+    out = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or not key:
+            raise SystemExit(f"--set {pair!r}: expected KEY=VALUE")
+        if key not in known or key in ("feature", "classifier", "proprio"):
+            raise SystemExit(f"--set {key}: not a StageTerminalConfig field this bench leaves open (feature, classifier and proprio are the cells)")
+        try:
+            out[key] = json.loads(value)
+        except json.JSONDecodeError:
+            out[key] = value
+    try:
+        StageTerminalConfig(**out)
+    except (TypeError, ValueError) as exc:
+        raise SystemExit(f"--set: {exc}") from exc
+    return out
 
 
 def write_markdown(jsonl: Path, out: Path) -> None:
     rows = [json.loads(line) for line in jsonl.read_text().splitlines() if line.strip()]
     feats = ["hog", "depth", "cnn", "tcn"]
-    rows.sort(key=lambda r: (ENVS.index(r["env"]) if r["env"] in ENVS else 99, bool(r.get("proprio")),
+    rows.sort(key=lambda r: (ENVS.index(r["env"]) if r["env"] in ENVS else 99, r.get("label", ""), bool(r.get("proprio")),
                              feats.index(r["feature"]) if r["feature"] in feats else 99))  # fmt: skip
 
     def f(x, pct=False):
@@ -106,7 +141,9 @@ def write_markdown(jsonl: Path, out: Path) -> None:
     lines = [
         "Stage-terminal reward (potential form, gamma 0.99), fitted on 30 demos (seeds 0-~40), judged on held-out seeds "
         "(1000+): 12 expert, 12 negatives, and 6 experts with action noise 0.3 / 1.0 (their frames count in the stage "
-        "accuracy too). CNN cells: Push a Ball, and Tetris KNN only (each costs ~10 min on 2 cores).",
+        "accuracy too). CNN cells: Push a Ball, and Tetris KNN only (each costs ~10 min on 2 cores). Rows with a "
+        "label after the feature were fitted with the labelled settings (`--set`, in the JSONL's `options`); "
+        "\"stage HMM a\" is the stage-order filter `hmm_advance=a`, chosen per task on other held-out seeds (5000+).",
         "",
         "| task | feature | classifier | stage acc. [%] | VOC | AUROC (worst kind) | expert above all | Kendall tau | EPIC |",
         "|---|---|---|---|---|---|---|---|---|",
@@ -114,7 +151,7 @@ def write_markdown(jsonl: Path, out: Path) -> None:
     for r in rows:
         above = {True: "yes", False: "no", None: "n/a"}[r["expert_above_all"]]
         lines.append(
-            f"| {r['env']} | {r['feature']}{' + arm state' if r.get('proprio') else ''} | {r['classifier']} | {f(r['stage_accuracy'], True)} | {f(r['voc'])} | "
+            f"| {r['env']} | {r['feature']}{' + arm state' if r.get('proprio') else ''}{', ' + r['label'] if r.get('label') else ''} | {r['classifier']} | {f(r['stage_accuracy'], True)} | {f(r['voc'])} | "
             f"{f(r['auroc_min'])} | {above} | {f(r['kendall'])} | {f(r['epic'])} |"
         )
     out.write_text("\n".join(lines) + "\n")
