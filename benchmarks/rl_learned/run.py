@@ -1,4 +1,4 @@
-"""An RL agent trained on the learned reward, judged by the simulator (Push a Ball).
+"""An RL agent trained on the learned reward, judged by the simulator (Push a Ball, Tetris, Kit Assembly).
 
 ``td3-demos`` (``stagegym.baselines.sb3_demos:TD3DemosAgent``) is trained twice with the same budget
 (``env_steps=100_000``, ``wall_time_s=1500``, 40 expert demos, one torch thread): once on the simulator's
@@ -10,6 +10,10 @@ demonstrations are played in that env, so they carry the learned reward too. Bot
 ``info["is_success"]`` of the standard env on fresh seeds (``FINAL_SEED`` on) never used for training,
 demonstrations or fitting the reward.
 
+``--env`` (before the command) picks the task: ``PushBall`` (default), ``Tetris`` or ``KitAssembly``.
+Every task uses the same seeds and budget; its files carry its name (below), and the shared CSVs
+have an ``env`` column.
+
     python benchmarks/rl_learned/run.py prepare                 # demos, fit, held-out quality (~1 min)
     python benchmarks/rl_learned/run.py train learned --seed 0  # ~25 min
     python benchmarks/rl_learned/run.py train dense --seed 0    # ~25 min (the oracle)
@@ -17,13 +21,16 @@ demonstrations or fitting the reward.
     python benchmarks/rl_learned/run.py diagnose td3-demos-learned-s0   # a saved agent's episodes under the learned reward
     python benchmarks/rl_learned/run.py plot                    # curves.png
     python benchmarks/rl_learned/run.py all --seeds 0 1         # everything above, in order (~1 h 45 min)
+    python benchmarks/rl_learned/run.py --env Tetris prepare    # the same for another task
 
-Files (beside this script): ``quality_*.json`` (``stagegym rewards eval`` of the fitted reward on two
-held-out sets), ``step_cost.json`` (env step time with and without the learned reward),
-``results.csv`` (one row per training run), ``curves.csv`` (the agent's own evaluation every 5k
-steps, 10 episodes on seeds ``10_000 + seed`` on), ``curves.png``, ``diagnose.csv`` (per fresh-seed
-episode of a saved agent: ground truth beside the learned reward's return and stage estimate, and the
-per-step correlation of the learned reward with the dense one). Demonstration files and the model go to ``runs/rl_learned/``.
+Files (beside this script; ``<env>`` is the task's short name): ``quality_heldout<seed>-<env>.json``
+(``stagegym rewards eval`` of the fitted reward on two held-out sets), ``step_cost-<env>.json`` (env
+step time with and without the learned reward), ``results.csv`` (one row per training run),
+``curves.csv`` (the agent's own evaluation every 5k steps, 10 episodes on seeds ``10_000 + seed`` on),
+``curves-<env>.png``, ``diagnose.csv`` (per fresh-seed episode of a saved agent: ground truth beside
+the learned reward's return and stage estimate, and the per-step correlation of the learned reward
+with the dense one). Demonstration files, the model and the saved agents
+(``td3-demos-<env>-<reward>-s<seed>.zip``) go to ``runs/rl_learned/``.
 """
 
 from __future__ import annotations
@@ -43,7 +50,9 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent.parent
 WORK = ROOT / "runs" / "rl_learned"
-ENV_ID = "stagegym/PushBall-v0"
+ENVS = ("PushBall", "Tetris", "KitAssembly")
+ENV = "PushBall"  # set by --env
+ENV_ID = f"stagegym/{ENV}-v0"
 REWARD = "stage-terminal"
 #: the reward's training demonstrations (20 expert + 10 negatives, seeds from TRAIN_SEED) and its two
 #: held-out sets (12 + 12 each): the reward-quality protocol's seeds (1000 on) and a second draw
@@ -56,15 +65,44 @@ FINAL_EPISODES = 50
 AGENT_DEMO_SEED = 100_000  # TD3DemosAgent: demos from 100_000 + 1000 * seed
 AGENT_EVAL_SEED = 10_000  # SB3Agent's curve: 10_000 + seed on
 BUDGET = {"env_steps": 100_000, "wall_time_s": 1500.0, "demos": 40}
-CURVE_FIELDS = ["reward", "seed", "env_steps", "success", "return", "stage_0", "stage_1", "stage_2"]
+MAX_STAGES = 5  # Kit Assembly's; a task with fewer leaves the rest of the stage columns empty
+CURVE_FIELDS = ["env", "reward", "seed", "env_steps", "success", "return", *(f"stage_{k}" for k in range(MAX_STAGES))]
 RESULT_FIELDS = [
-    "reward", "seed", "env_steps", "wall_s", "steps_per_s", "demo_successes", "demo_return", "curve_first",
+    "env", "reward", "seed", "env_steps", "wall_s", "steps_per_s", "demo_successes", "demo_return", "curve_first",
     "final_success", "final_episodes", "final_stage_success", "curve_last", "curve_best", "model_path", "date",
 ]  # fmt: skip
 
 
+DIAGNOSE_FIELDS = [
+    "env", "agent", "reward_options", "episode_seed", "success", "true_stage", "learned_stage", "learned_potential",
+    "learned_return", "dense_return", "length", "step_corr",
+]  # fmt: skip
+
+
+def migrate() -> None:
+    """Bring the CSVs beside this script to the current columns (see :func:`_migrate`)."""
+    for name, fields in (("results.csv", RESULT_FIELDS), ("curves.csv", CURVE_FIELDS), ("diagnose.csv", DIAGNOSE_FIELDS)):
+        _migrate(HERE / name, fields)
+
+
+def set_env(name: str) -> None:
+    """Point the script at task ``name`` (one of ENVS)."""
+    global ENV, ENV_ID
+    if name not in ENVS:
+        raise SystemExit(f"unknown --env {name!r}; one of {', '.join(ENVS)}")
+    ENV, ENV_ID = name, f"stagegym/{name}-v0"
+
+
 def model_path() -> Path:
-    return WORK / f"{REWARD}-PushBall.zip"
+    return WORK / f"{REWARD}-{ENV}.zip"
+
+
+def agent_path(reward: str, seed: int) -> Path:
+    return WORK / f"td3-demos-{ENV}-{reward}-s{seed}.zip"
+
+
+def quality_path(seed: int) -> Path:
+    return HERE / f"quality_heldout{seed}-{ENV}.json"
 
 
 def _cli(*args: str) -> None:
@@ -86,7 +124,7 @@ def _overlaps(ranges: list[list[int]], lo: int, hi: int) -> bool:
 def prepare(seeds: list[int]) -> None:
     """Collect the reward's demonstrations, fit it, judge it on both held-out sets, time its step cost."""
     WORK.mkdir(parents=True, exist_ok=True)
-    train = WORK / "train-PushBall.h5"
+    train = WORK / f"train-{ENV}.h5"
     if not train.exists():
         _cli("demos", "collect", ENV_ID, "-n", "20", "-m", "10", "--seed", str(TRAIN_SEED), "--out", str(train), "--no-progress")
     ranges = _seed_ranges(train)
@@ -100,29 +138,40 @@ def prepare(seeds: list[int]) -> None:
     if not model_path().exists():
         _cli("rewards", "fit", REWARD, "--data", str(train), "--out", str(model_path()), *FIT)
     for seed in HELDOUT_SEEDS:
-        held = WORK / f"heldout{seed}-PushBall.h5"
+        held = WORK / f"heldout{seed}-{ENV}.h5"
         if not held.exists():
             _cli("demos", "collect", ENV_ID, "-n", "12", "-m", "12", "--seed", str(seed), "--out", str(held),
                  "--disjoint-from", str(train), "--no-progress")  # fmt: skip
-        out = HERE / f"quality_heldout{seed}.json"
+        out = quality_path(seed)
         _cli("rewards", "eval", str(model_path()), "--data", str(held), "--ladder-noise", "0.3,1", "--ladder-episodes", "3",
-             "--json", str(out), "--plot", str(WORK / f"quality_heldout{seed}.png"), "--curves", str(WORK / f"quality_heldout{seed}.curves.png"),
+             "--json", str(out), "--plot", str(WORK / f"quality_heldout{seed}-{ENV}.png"), "--curves", str(WORK / f"quality_heldout{seed}-{ENV}.curves.png"),
              "--threads", "1")  # fmt: skip
         doc = json.loads(out.read_text())
         doc["train_seeds"], doc["heldout_seeds"] = ranges, _seed_ranges(held)
         out.write_text(json.dumps(doc, indent=1))
-    (HERE / "step_cost.json").write_text(json.dumps(step_cost(), indent=1))
+    (HERE / f"step_cost-{ENV}.json").write_text(json.dumps(step_cost(), indent=1))
+
+
+class DenseEnv:
+    """The dense oracle's env factory: ``gym.make(env_id, reward_type="dense")``, as ``benchmarks/rl_pushball``'s
+    ``make_env()`` builds it for Push a Ball."""
+
+    def __init__(self, env_id: str) -> None:
+        self.env_id = env_id
+
+    def __call__(self):
+        import gymnasium as gym
+
+        import stagegym  # noqa: F401
+
+        return gym.make(self.env_id, reward_type="dense")
 
 
 def env_factory(reward: str, options: dict[str, Any] | None = None):
     """The training env factory: the learned reward as the bench builds it (``options``: the model's
-    run-time scoring options, e.g. ``smoothing``), or the dense oracle as ``benchmarks/rl_pushball``
-    does (``gym.make(..., reward_type="dense")``)."""
+    run-time scoring options, e.g. ``smoothing``), or the dense oracle (:class:`DenseEnv`)."""
     if reward == "dense":
-        sys.path.insert(0, str(HERE.parent / "rl_pushball"))
-        from search import make_env  # the oracle run's own factory
-
-        return make_env
+        return DenseEnv(ENV_ID)
     from stagegym.bench.execute import RunEnvFactory, run_env_kwargs
 
     kwargs = {"model_path": str(model_path()), **(options or {})}
@@ -149,7 +198,30 @@ def step_cost(steps: int = 1000) -> dict[str, Any]:
     return out
 
 
+def _migrate(path: Path, fields: list[str]) -> None:
+    """Rewrite ``path`` with the header ``fields`` if it has another one: rows written before the
+    script took ``--env`` are Push a Ball's (``env`` = PushBall); a column they lack is left empty."""
+    if not path.exists():
+        return
+    with path.open(newline="") as fh:
+        reader = csv.DictReader(fh)
+        if reader.fieldnames == fields:
+            return
+        rows = list(reader)
+    extra = set(reader.fieldnames or []) - set(fields)
+    if extra:
+        raise SystemExit(f"{path}: columns {sorted(extra)} are not among {fields}; not rewriting it")
+    tmp = path.with_suffix(".tmp")
+    with tmp.open("w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=fields)
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: r.get(k) or ("PushBall" if k == "env" else "") for k in fields})
+    tmp.replace(path)
+
+
 def _append(path: Path, fields: list[str], row: dict[str, Any]) -> None:
+    _migrate(path, fields)
     new = not path.exists()
     with path.open("a", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=fields)
@@ -181,15 +253,15 @@ def train(reward: str, seed: int) -> dict[str, Any]:
     agent.learn(make_env, budget=budget, seed=seed)
     wall = time.perf_counter() - t0
     for p in agent.curve:
-        _append(HERE / "curves.csv", CURVE_FIELDS, {"reward": reward, "seed": seed, "env_steps": int(p["env_steps"]), "success": p["success"],
-                "return": round(p["return"], 4), **{f"stage_{k}": p.get(f"stage_{k}_success", "") for k in range(3)}})  # fmt: skip
-    agent.model.save(WORK / f"td3-demos-{reward}-s{seed}.zip")  # for looking at its episodes afterwards
+        _append(HERE / "curves.csv", CURVE_FIELDS, {"env": ENV, "reward": reward, "seed": seed, "env_steps": int(p["env_steps"]), "success": p["success"],
+                "return": round(p["return"], 4), **{f"stage_{k}": p.get(f"stage_{k}_success", "") for k in range(MAX_STAGES)}})  # fmt: skip
+    agent.model.save(agent_path(reward, seed))  # for looking at its episodes afterwards
     judge = gym.make(ENV_ID, reward_type="dense")  # the standard env: ground truth, state observations
     final = evaluate_stages(judge, agent.policy(judge), FINAL_EPISODES, seed=FINAL_SEED)
     demos = agent.demo_data
     ends = np.flatnonzero(demos.terminated | demos.truncated)
     result = {
-        "reward": reward, "seed": seed, "env_steps": int(agent.stats["train_steps"]), "wall_s": round(wall, 1),
+        "env": ENV, "reward": reward, "seed": seed, "env_steps": int(agent.stats["train_steps"]), "wall_s": round(wall, 1),
         "steps_per_s": round(agent.stats["train_steps"] / wall, 1), "demo_successes": int(demos.successes),
         "demo_return": round(float(demos.rewards.sum()) / max(len(ends), 1), 3),
         "curve_first": agent.curve[0]["success"] if agent.curve else "",
@@ -199,7 +271,7 @@ def train(reward: str, seed: int) -> dict[str, Any]:
         "model_path": str(model_path().relative_to(ROOT)) if reward == "learned" else "", "date": time.strftime("%Y-%m-%dT%H:%M:%S"),
     }  # fmt: skip
     _append(HERE / "results.csv", RESULT_FIELDS, result)
-    print(f"[{reward} s{seed}] {result}", flush=True)
+    print(f"[{ENV} {reward} s{seed}] {result}", flush=True)
     return result
 
 
@@ -218,15 +290,15 @@ def clone(seed: int) -> dict[str, Any]:
     agent.learn(env_factory("dense"), budget=Budget(env_steps=1, wall_time_s=BUDGET["wall_time_s"], extras={"demos": BUDGET["demos"]}), seed=seed)
     judge = gym.make(ENV_ID, reward_type="dense")
     final = evaluate_stages(judge, agent.policy(judge), FINAL_EPISODES, seed=FINAL_SEED)
-    row = {"reward": "clone", "seed": seed, "env_steps": 0, "final_success": final["success"], "final_episodes": FINAL_EPISODES,
+    row = {"env": ENV, "reward": "clone", "seed": seed, "env_steps": 0, "final_success": final["success"], "final_episodes": FINAL_EPISODES,
            "final_stage_success": json.dumps([round(x, 3) for x in final["stage_success"]]), "date": time.strftime("%Y-%m-%dT%H:%M:%S")}  # fmt: skip
     _append(HERE / "results.csv", RESULT_FIELDS, row)
-    print(f"[clone s{seed}] {row}", flush=True)
+    print(f"[{ENV} clone s{seed}] {row}", flush=True)
     return row
 
 
 def diagnose(names: list[str], options: dict[str, Any] | None = None) -> Path:
-    """Each saved agent (``td3-demos-<reward>-s<seed>``) on the fresh seeds in the learned reward's env:
+    """Each saved agent (``td3-demos-<reward>-s<seed>`` of this task) on the fresh seeds in the learned reward's env:
     per episode the ground truth (success, stages done) beside what the learned reward says (return,
     final potential and stage estimate), so one sees whether it pays the agents' failures."""
     import torch
@@ -238,10 +310,11 @@ def diagnose(names: list[str], options: dict[str, Any] | None = None) -> Path:
     from stagegym.baselines.sb3_demos import StatePolicy
 
     out = HERE / "diagnose.csv"
-    fields = ["agent", "reward_options", "episode_seed", "success", "true_stage", "learned_stage", "learned_potential", "learned_return", "dense_return", "length", "step_corr"]
+    fields = DIAGNOSE_FIELDS
     make_env = env_factory("learned", options)
     for name in names:
-        model = TD3.load(WORK / f"{name}.zip", device="cpu")
+        reward, seed = name.removeprefix("td3-demos-").rsplit("-s", 1)
+        model = TD3.load(agent_path(reward, int(seed)), device="cpu")
         policy = StatePolicy(SB3Policy(model))
         env = make_env()
         for ep in range(FINAL_EPISODES):
@@ -258,11 +331,14 @@ def diagnose(names: list[str], options: dict[str, Any] | None = None) -> Path:
             ret, dense, n = float(np.sum(learned_r)), float(np.sum(dense_r)), len(learned_r)
             # how well the per-step learned reward follows the simulator's dense one in this episode
             corr = float(np.corrcoef(learned_r, dense_r)[0, 1]) if n > 2 and np.std(learned_r) > 0 and np.std(dense_r) > 0 else float("nan")
-            _append(out, fields, {"agent": name, "reward_options": json.dumps(options or {}), "episode_seed": FINAL_SEED + ep, "success": int(info["is_success"]), "true_stage": int(info["stage"]),
+            _append(out, fields, {"env": ENV, "agent": name, "reward_options": json.dumps(options or {}), "episode_seed": FINAL_SEED + ep, "success": int(info["is_success"]), "true_stage": int(info["stage"]),
                                   "learned_stage": info.get("reward_stage", ""), "learned_potential": round(info.get("reward_potential", float("nan")), 4),
                                   "learned_return": round(ret, 4), "dense_return": round(dense, 4), "length": n,
                                   "step_corr": round(corr, 3)})  # fmt: skip
     return out
+
+
+TITLES = {"PushBall": "Push a Ball", "Tetris": "Tetris", "KitAssembly": "Kit Assembly"}
 
 
 def plot() -> Path:
@@ -271,8 +347,9 @@ def plot() -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    rows = list(csv.DictReader((HERE / "curves.csv").open()))
-    results = list(csv.DictReader((HERE / "results.csv").open())) if (HERE / "results.csv").exists() else []
+    migrate()
+    rows = [r for r in csv.DictReader((HERE / "curves.csv").open()) if r["env"] == ENV]
+    results = [r for r in csv.DictReader((HERE / "results.csv").open()) if r["env"] == ENV] if (HERE / "results.csv").exists() else []
     fig, ax = plt.subplots(figsize=(8, 5))
     colors = {"dense": "tab:blue", "learned": "tab:orange"}
     for (reward, seed) in sorted({(r["reward"], r["seed"]) for r in rows}):
@@ -288,15 +365,16 @@ def plot() -> Path:
     ax.set_ylim(-0.03, 1.03)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="lower right")
-    ax.set_title("Push a Ball: td3-demos on the learned vs the simulator's dense reward\n(same budget: 100k steps / 25 min, 40 demos)")
+    ax.set_title(f"{TITLES[ENV]}: td3-demos on the learned vs the simulator's dense reward\n(same budget: 100k steps / 25 min, 40 demos)")
     fig.tight_layout()
-    path = HERE / "curves.png"
+    path = HERE / f"curves-{ENV}.png"
     fig.savefig(path, dpi=110)
     return path
 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--env", default="PushBall", choices=ENVS, help="the task (default PushBall)")
     sub = p.add_subparsers(dest="cmd", required=True)
     pr = sub.add_parser("prepare")
     pr.add_argument("--seeds", type=int, nargs="+", default=[0, 1], help="agent seeds whose own seeds the reward must avoid")
@@ -312,6 +390,7 @@ def main(argv: list[str] | None = None) -> int:
     a = sub.add_parser("all")
     a.add_argument("--seeds", type=int, nargs="+", default=[0])
     args = p.parse_args(argv)
+    set_env(args.env)
     os.environ.setdefault("MUJOCO_GL", "egl")
     if args.cmd == "prepare":
         prepare(args.seeds)
