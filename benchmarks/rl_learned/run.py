@@ -350,7 +350,7 @@ def plot() -> Path:
     migrate()
     rows = [r for r in csv.DictReader((HERE / "curves.csv").open()) if r["env"] == ENV]
     results = [r for r in csv.DictReader((HERE / "results.csv").open()) if r["env"] == ENV] if (HERE / "results.csv").exists() else []
-    fig, ax = plt.subplots(figsize=(8, 5))
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(14, 5), gridspec_kw={"width_ratios": [3, 2]})
     colors = {"dense": "tab:blue", "learned": "tab:orange"}
     for (reward, seed) in sorted({(r["reward"], r["seed"]) for r in rows}):
         pts = [r for r in rows if r["reward"] == reward and r["seed"] == seed]
@@ -366,10 +366,64 @@ def plot() -> Path:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="lower right")
     ax.set_title(f"{TITLES[ENV]}: td3-demos on the learned vs the simulator's dense reward\n(same budget: 100k steps / 25 min, 40 demos)")
+    # where each run gets to: the fresh-seed check, stage by stage (``info["stages_done"]`` at the episode's end)
+    import gymnasium as gym
+
+    import stagegym  # noqa: F401
+
+    env = gym.make(ENV_ID)
+    stage_names = list(env.unwrapped.task.stage_names)
+    env.close()
+    runs = sorted(results, key=lambda r: (int(r["seed"]), ["clone", "learned", "dense"].index(r["reward"])))
+    width = 0.8 / max(len(runs), 1)
+    for i, r in enumerate(runs):
+        vals = json.loads(r["final_stage_success"])
+        xs = np.arange(len(vals)) + (i - (len(runs) - 1) / 2) * width
+        bx.bar(xs, vals, width, color={"clone": "tab:gray", **colors}.get(r["reward"]), alpha=1.0 if r["seed"] == "0" else 0.55,
+               label=f"{r['reward']}, seed {r['seed']}")  # fmt: skip
+    bx.set_xticks(range(len(stage_names)), stage_names)
+    bx.set_ylim(0, 1.03)
+    bx.set_ylabel(f"stage done, {FINAL_EPISODES} fresh seeds")
+    bx.grid(alpha=0.3, axis="y")
+    bx.legend(fontsize=7, ncol=3, loc="upper center", bbox_to_anchor=(0.5, -0.1))
+    bx.set_title("final check, per stage")
     fig.tight_layout()
     path = HERE / f"curves-{ENV}.png"
     fig.savefig(path, dpi=110)
     return path
+
+
+def _pct(x: Any) -> str:
+    return f"{100 * float(x):.0f}"
+
+
+def table() -> str:
+    """This task's README tables in Markdown, read from the files the other commands wrote: the learned
+    reward's held-out quality, then one row per run (``results.csv``) with the success on the fresh seeds."""
+    lines = ["| held-out set | episodes | stage acc. % (per stage) | VOC | AUROC (worst kind) | expert above all | Kendall | EPIC |",
+             "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for seed in HELDOUT_SEEDS:
+        path = quality_path(seed)
+        if not path.exists():
+            continue
+        doc = json.loads(path.read_text())
+        h, seeds = doc["heldout"], doc.get("heldout_seeds", [])
+        per = " / ".join(f"{100 * v:.1f}" for v in h["stage_accuracy_per_stage"].values())
+        lines.append(f"| seeds {seeds[0][0]}-{seeds[-1][1]} | {h['episodes']} | **{100 * h['stage_accuracy']:.1f}** ({per}) | {h['voc']:.2f} | "
+                     f"{h['auroc_min']:.2f} | {'yes' if h['expert_above_all'] else 'no'} | {h['kendall']:.2f} | {h['epic']:.2f} |")  # fmt: skip
+    stages = next((list(json.loads(quality_path(s).read_text())["heldout"]["stage_accuracy_per_stage"]) for s in HELDOUT_SEEDS if quality_path(s).exists()), [])
+    lines[0] = lines[0].replace("(per stage)", f"({' / '.join(stages)})")
+    names = {"clone": "clone alone (BC warm start, no RL)", "learned": "**learned** reward", "dense": "**dense** oracle"}
+    lines += ["", "| arm (`td3-demos`, 40 demos) | seed | online steps | wall (s) | steps/s | curve best (10 ep.) | success on 50 fresh seeds (" + " / ".join(stages) + ") |",
+              "|---|---|---|---|---|---|---|"]  # fmt: skip
+    rows = [r for r in csv.DictReader((HERE / "results.csv").open()) if r["env"] == ENV] if (HERE / "results.csv").exists() else []
+    for r in sorted(rows, key=lambda r: (int(r["seed"]), ["clone", "learned", "dense"].index(r["reward"]))):
+        stages = " / ".join(_pct(x) for x in json.loads(r["final_stage_success"]))
+        capped = " (cap)" if r["wall_s"] and float(r["wall_s"]) >= BUDGET["wall_time_s"] else ""
+        best = _pct(r["curve_best"]) + " %" if r["curve_best"] else "-"
+        lines.append(f"| {names[r['reward']]} | {r['seed']} | {int(r['env_steps']):,} | {r['wall_s'] or '-'}{capped} | {r['steps_per_s'] or '-'} | "
+                     f"{best} | **{_pct(r['final_success'])} %** ({stages}) |")  # fmt: skip
+    return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -384,6 +438,7 @@ def main(argv: list[str] | None = None) -> int:
     c = sub.add_parser("clone")
     c.add_argument("--seed", type=int, default=0)
     sub.add_parser("plot")
+    sub.add_parser("table", help="print this task's README tables from the files")
     d = sub.add_parser("diagnose")
     d.add_argument("names", nargs="+", help="saved agents, e.g. td3-demos-learned-s1")
     d.add_argument("--option", action="append", default=[], metavar="KEY=JSON", help="a scoring option of the learned reward, e.g. smoothing=5")
@@ -400,6 +455,8 @@ def main(argv: list[str] | None = None) -> int:
         clone(args.seed)
     elif args.cmd == "plot":
         print(plot())
+    elif args.cmd == "table":
+        print(table())
     elif args.cmd == "diagnose":
         print(diagnose(args.names, {k: json.loads(v) for k, v in (o.split("=", 1) for o in args.option)}))
     else:
