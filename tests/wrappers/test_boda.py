@@ -120,6 +120,23 @@ def test_calibrate_takes_the_middle_of_the_best_range():
 
 
 # ------------------------------------------------------------------ the model
+def test_soft_progress_targets_are_learned_without_the_positive_weight():
+    """On soft targets the positive weight of binary stage records would move C_s above its target
+    (optimum w y / (w y + 1 - y)), so it reaches alpha early in a stage; progress targets are fitted unweighted."""
+    from stagegym.wrappers.boda.modules import StageClassifiers
+
+    frames = np.zeros((200, 16, 16, 3), np.uint8)
+    frames[:20] = 255  # the "half-way" frames: target 0.5; every other frame 0
+    y = np.zeros((200, 1), np.float32)
+    y[:20] = 0.5
+    common = {"steps": 300, "batch": 32, "lr": 1e-2, "seed": 0, "max_seconds": None}
+    plain, _ = StageClassifiers.fit(frames, y, balance=False, **common)
+    weighted, _ = StageClassifiers.fit(frames, y, balance=True, **common)  # weight (200 - 10) / 10 = 19
+    assert abs(plain(frames[:1])[0, 0] - 0.5) < 0.1
+    assert weighted(frames[:1])[0, 0] > 0.85  # 19 * 0.5 / (19 * 0.5 + 0.5) = 0.95
+    assert plain(frames[-1:])[0, 0] < 0.1
+
+
 def test_fit_learns_and_ablations_differ(model, ds):
     for name, losses in model.losses.items():
         assert len(losses) >= 60 and np.mean(losses[-20:]) < np.mean(losses[:20]), name

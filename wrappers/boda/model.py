@@ -137,7 +137,9 @@ class BODAReward(RewardModel):
                 raise ValueError(f"no episodes of kinds {cfg.classifier_kinds} to fit the stage classifiers on ({ds.summary()}).")
             frames = np.concatenate([ep.pixels for ep in keep])
             done = np.concatenate([progress_targets(ep) if cfg.classifier_target == "progress" else ep.stages_done for ep in keep])
-            self.classifiers, self.losses["classifiers"] = StageClassifiers.fit(frames, done, steps=cfg.classifier_steps, **common)
+            self.classifiers, self.losses["classifiers"] = StageClassifiers.fit(
+                frames, done, steps=cfg.classifier_steps, balance=cfg.classifier_target == "done", **common
+            )
             t1 = time.perf_counter()
             self.action, self.losses["action"] = ActionModule.fit(inst, queries, calib, dim=cfg.dim, margin=cfg.margin, steps=cfg.action_steps, **common)
             t2 = time.perf_counter()

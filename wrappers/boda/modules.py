@@ -58,9 +58,12 @@ class StageClassifiers:
     net: StageNet
 
     @classmethod
-    def fit(cls, frames: np.ndarray, done: np.ndarray, *, steps: int, batch: int, lr: float, seed: int, max_seconds: float | None) -> tuple[StageClassifiers, list[float]]:
-        """Multi-label BCE on ``done[t, s]`` (the stage record of the training frames), positives weighted
-        by each stage's negative/positive ratio (capped at 30)."""
+    def fit(cls, frames: np.ndarray, done: np.ndarray, *, steps: int, batch: int, lr: float, seed: int, max_seconds: float | None,
+            balance: bool = True) -> tuple[StageClassifiers, list[float]]:  # fmt: skip
+        """Multi-label BCE on ``done[t, s]`` (the stage record of the training frames, or soft progress
+        targets). ``balance``: positives weighted by each stage's negative/positive ratio (capped at 30), for
+        binary records whose stage ends are rare frames; off for soft targets, where a weight would move the
+        optimum above the target (``w y / (w y + 1 - y)``) and make ``C_s`` reach alpha early in the stage."""
         x = to_tensor(frames)
         y = torch.as_tensor(np.asarray(done, np.float32))
         net = seeded(seed, lambda: StageNet(y.shape[1]))
@@ -68,7 +71,7 @@ class StageClassifiers:
 
         # stage ends are rare frames (a few per episode for the last stages): weigh positives up to balance
         pos = y.sum(0).clamp(min=1.0)
-        pos_weight = ((n - pos) / pos).clamp(1.0, 30.0)
+        pos_weight = ((n - pos) / pos).clamp(1.0, 30.0) if balance else None
 
         def step(rng: np.random.Generator) -> torch.Tensor:
             idx = torch.as_tensor(rng.integers(0, n, size=batch))
