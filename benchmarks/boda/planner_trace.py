@@ -110,11 +110,12 @@ def trace(model: BODAReward, task: str, seed: int, steer: str, max_steps: int) -
     }  # fmt: skip
 
 
-def markdown(task: str, model_path: Path, ends: list[dict], runs: list[dict], alpha: float, load_avg: tuple[float, float]) -> str:
+def markdown(task: str, model_path: Path, ends: list[dict], runs: list[dict], alpha: float, load_avg: tuple[float, float], variant: str = "boda") -> str:
     lines = [
-        f"# BODA traced along planned episodes: {task} (model `{model_path}`, alpha {alpha})",
+        f"# BODA traced along planned episodes: {task} (model `{model_path}`, variant `{variant}`, alpha {alpha})",
         "",
-        f"Reproduce: `python benchmarks/boda/planner_trace.py --task {task} --model {model_path}`. Planner: the Table I "
+        f"Reproduce: `python benchmarks/boda/planner_trace.py --task {task} --model {model_path}"
+        + ("" if variant == "boda" else f" --variant {variant}") + "`. Planner: the Table I "
         f"`cem-sim` (population {PLANNER.population}, elites {PLANNER.elites}, horizon {PLANNER.horizon}, "
         f"{PLANNER.iterations} rounds, replanning every {PLANNER.replan_every} steps, terminal scoring). "
         f"{os.cpu_count()} cores, load {load_avg[0]:.2f} at the start, {load_avg[1]:.2f} at the end.",
@@ -162,6 +163,7 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, nargs=2, default=[1000, 1010], metavar=("FIRST", "END"), help="planned episodes' seeds [FIRST, END)")
     parser.add_argument("--max-steps", type=int, default=150)
     parser.add_argument("--steer", default="dense,boda")
+    parser.add_argument("--variant", default="boda", help="boda, boda-A (action module alone) or boda-B (change module alone)")
     parser.add_argument("--out", type=Path, default=HERE)
     args = parser.parse_args()
     torch.set_num_threads(1)
@@ -171,7 +173,7 @@ def main() -> None:
         train = args.train or Path(f"runs/boda/{args.task}_train_10.h5")
         print(f"fitting {model_path} on {train} (default BODAConfig)", flush=True)
         BODAReward(BODAConfig(threads=1)).fit(load(train)).save(model_path)
-    model = BODAReward.load(model_path)
+    model = BODAReward.load(model_path).with_options(variant=args.variant)
     seeds = list(range(*args.seeds))
     taken = {tuple(r) for r in model.train_seeds or []}
     if any(lo <= s <= hi for lo, hi in taken for s in seeds):
@@ -187,11 +189,11 @@ def main() -> None:
             print(f"{steer} seed {seed}: sim {r['sim_stages']} stages, BODA {r['on_time']} on time / {r['early']} early / {r['false_passes']} false passes, "
                   f"{r['fails']} fails, {r['missed']} missed ({time.perf_counter() - t0:.0f} s)", flush=True)  # fmt: skip
     args.out.mkdir(parents=True, exist_ok=True)
-    stem = f"planner_trace_{model_path.stem}"
+    stem = f"planner_trace_{model_path.stem}" + ("" if args.variant == "boda" else f"_{args.variant}")
     with (args.out / f"{stem}.jsonl").open("w") as f:
         for r in runs:
             f.write(json.dumps(r) + "\n")
-    md = markdown(args.task, model_path, ends, runs, model.config.alpha, (load0, os.getloadavg()[0]))
+    md = markdown(args.task, model_path, ends, runs, model.config.alpha, (load0, os.getloadavg()[0]), args.variant)
     (args.out / f"{stem}.md").write_text(md.replace("`planner_trace.jsonl`", f"`{stem}.jsonl`"))
     print(md)
 
