@@ -163,6 +163,8 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, nargs=2, default=[1000, 1010], metavar=("FIRST", "END"), help="planned episodes' seeds [FIRST, END)")
     parser.add_argument("--max-steps", type=int, default=150)
     parser.add_argument("--steer", default="dense,boda")
+    parser.add_argument("--experts", type=int, default=None,
+                        help="fit a missing --model on the first N experts of --train and all its negatives (as judgement.py does)")
     parser.add_argument("--variant", default="boda", help="boda, boda-A (action module alone) or boda-B (change module alone)")
     parser.add_argument("--out", type=Path, default=HERE)
     args = parser.parse_args()
@@ -172,7 +174,11 @@ def main() -> None:
     if not model_path.exists():
         train = args.train or Path(f"runs/boda/{args.task}_train_10.h5")
         print(f"fitting {model_path} on {train} (default BODAConfig)", flush=True)
-        BODAReward(BODAConfig(threads=1)).fit(load(train)).save(model_path)
+        ds = load(train)
+        if args.experts is not None:
+            experts = [i for i, ep in enumerate(ds.episodes) if ep.kind == "expert"][: args.experts]
+            ds = ds.select(experts + [i for i, ep in enumerate(ds.episodes) if ep.kind != "expert"])
+        BODAReward(BODAConfig(threads=1)).fit(ds).save(model_path)
     model = BODAReward.load(model_path).with_options(variant=args.variant)
     seeds = list(range(*args.seeds))
     taken = {tuple(r) for r in model.train_seeds or []}
