@@ -364,7 +364,7 @@ def plot() -> Path:
     ax.set_ylabel("ground-truth success, 10 evaluation episodes")
     ax.set_ylim(-0.03, 1.03)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, loc="lower right")
+    ax.legend(fontsize=8, loc="best")
     ax.set_title(f"{TITLES[ENV]}: td3-demos on the learned vs the simulator's dense reward\n(same budget: 100k steps / 25 min, 40 demos)")
     # where each run gets to: the fresh-seed check, stage by stage (``info["stages_done"]`` at the episode's end)
     import gymnasium as gym
@@ -423,7 +423,38 @@ def table() -> str:
         best = _pct(r["curve_best"]) + " %" if r["curve_best"] else "-"
         lines.append(f"| {names[r['reward']]} | {r['seed']} | {int(r['env_steps']):,} | {r['wall_s'] or '-'}{capped} | {r['steps_per_s'] or '-'} | "
                      f"{best} | **{_pct(r['final_success'])} %** ({stages}) |")  # fmt: skip
+    lines += ["", *diagnose_table()]
     return "\n".join(lines)
+
+
+def _auroc(pos: list[float], neg: list[float]) -> float:
+    """P(a positive scores above a negative), ties count half."""
+    if not pos or not neg:
+        return float("nan")
+    return float(np.mean([(p > n) + 0.5 * (p == n) for p in pos for n in neg]))
+
+
+def diagnose_table() -> list[str]:
+    """``diagnose.csv`` of this task (plain scoring options), per saved agent and per number of stages the
+    simulator saw done: what the learned reward says of those fresh-seed episodes."""
+    path = HERE / "diagnose.csv"
+    rows = [r for r in csv.DictReader(path.open()) if r["env"] == ENV and json.loads(r["reward_options"] or "{}") == {}] if path.exists() else []
+    out = ["| agent | stages done (simulator) | episodes | learned stage at the end (count per stage) | learned final potential | learned return | dense return | steps |",
+           "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for agent in sorted({r["agent"] for r in rows}):
+        mine = [r for r in rows if r["agent"] == agent]
+        for k in sorted({int(r["true_stage"]) for r in mine}):
+            sel = [r for r in mine if int(r["true_stage"]) == k]
+            mean = lambda c: f"{np.mean([float(r[c]) for r in sel]):.2f}"  # noqa: E731
+            counts = np.bincount([int(r["learned_stage"]) for r in sel], minlength=max(int(r["learned_stage"]) for r in mine) + 1)
+            out.append(f"| {agent} | {k} | {len(sel)} | {' / '.join(map(str, counts))} | {mean('learned_potential')} | {mean('learned_return')} | "
+                       f"{mean('dense_return')} | {np.mean([float(r['length']) for r in sel]):.0f} |")  # fmt: skip
+        succ = [float(r["learned_return"]) for r in mine if r["success"] == "1"]
+        fail = [float(r["learned_return"]) for r in mine if r["success"] != "1"]
+        corr = [float(r["step_corr"]) for r in mine if r["step_corr"] not in ("", "nan")]
+        out.append(f"| {agent} | *all* | {len(mine)} | AUROC of the learned return, success vs failure: {_auroc(succ, fail):.2f} | | | "
+                   f"per-step corr. with dense, median: {np.median(corr):.2f} | |")  # fmt: skip
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
