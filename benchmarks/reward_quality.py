@@ -102,29 +102,15 @@ def main() -> None:
 
 
 def parse_overrides(pairs: list[str]) -> dict:
-    """``KEY=VALUE`` pairs as StageTerminalConfig fields (values read as JSON, else kept as strings),
-    checked by building a config from them."""
-    from dataclasses import fields
-
+    """``--set KEY=VALUE`` pairs as StageTerminalConfig fields (:func:`stagegym.config_flags.parse_set`); the
+    cells' own fields are refused."""
+    from stagegym.config_flags import parse_set
     from stagegym.wrappers.stage_terminal import StageTerminalConfig
 
-    known = {f.name for f in fields(StageTerminalConfig)}
-    out = {}
-    for pair in pairs:
-        key, sep, value = pair.partition("=")
-        if not sep or not key:
-            raise SystemExit(f"--set {pair!r}: expected KEY=VALUE")
-        if key not in known or key in ("feature", "classifier", "proprio"):
-            raise SystemExit(f"--set {key}: not a StageTerminalConfig field this bench leaves open (feature, classifier and proprio are the cells)")
-        try:
-            out[key] = json.loads(value)
-        except json.JSONDecodeError:
-            out[key] = value
     try:
-        StageTerminalConfig(**out)
-    except (TypeError, ValueError) as exc:
-        raise SystemExit(f"--set: {exc}") from exc
-    return out
+        return parse_set(StageTerminalConfig, pairs, fixed=("feature", "classifier", "proprio"), fixed_why="feature, classifier and proprio are the cells")
+    except ValueError as exc:
+        raise SystemExit(str(exc)) from exc
 
 
 def write_markdown(jsonl: Path, out: Path) -> None:

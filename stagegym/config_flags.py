@@ -1,7 +1,8 @@
 """Command-line flags generated from a config dataclass: one flag per field, with the field's help.
 
 Used by ``stagegym rewards fit NAME`` (each reward plugin's own config dataclass), so a plugin's every
-option is a flag without the CLI copying them by hand. Help comes from a field's ``metadata["help"]`` or,
+option is a flag without the CLI copying them by hand; :func:`parse_set` reads the ``--set KEY=VALUE``
+pairs of the benchmark scripts into the same dataclasses. Help comes from a field's ``metadata["help"]`` or,
 failing that, from the class docstring's ``Attributes:`` section (``name, other: text`` lines).
 """
 
@@ -99,3 +100,38 @@ def parse_dataclass_args(cls: type, args: list[str], name: str) -> dict[str, Any
     except click.exceptions.Exit:
         return None
     return result if isinstance(result, dict) else None  # --help returns click's exit code
+
+
+def parse_set(cls: type, pairs: list[str], *, fixed: tuple[str, ...] = (), fixed_why: str = "") -> dict[str, Any]:
+    """``KEY=VALUE`` pairs (a script's repeated ``--set``) as fields of the dataclass ``cls``.
+
+    Values are read as JSON (numbers, ``null``, lists, objects), anything else is kept as a string; the
+    result is checked by building ``cls`` from it (and its ``validate()``, where it has one). ``fixed``: fields the caller sets itself (``fixed_why``
+    says why). Raises ValueError naming the bad pair.
+    """
+    known = {f.name for f in dataclasses.fields(cls)}
+    hints = typing.get_type_hints(cls)
+    out: dict[str, Any] = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or not key:
+            raise ValueError(f"--set {pair!r}: expected KEY=VALUE")
+        if key not in known or key in fixed:
+            why = f" this run leaves open ({fixed_why})" if fixed else ""
+            raise ValueError(f"--set {key}: not a {cls.__name__} field{why}; choose from {sorted(known - set(fixed))}")
+        try:
+            out[key] = json.loads(value)
+        except json.JSONDecodeError:
+            out[key] = value
+        base, v = _base(hints.get(key)), out[key]
+        if base in (int, float) and not (v is None and base is not hints.get(key)):
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or (base is int and not isinstance(v, int)):
+                raise ValueError(f"--set {pair!r}: {cls.__name__}.{key} is {'an integer' if base is int else 'a number'}")
+            out[key] = base(v)
+    try:
+        config = cls(**out)
+        if callable(getattr(config, "validate", None)):  # configs that check themselves on request, not on construction
+            config.validate()
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"--set: {exc}") from exc
+    return out

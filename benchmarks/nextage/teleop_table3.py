@@ -124,19 +124,15 @@ def append(path: Path, rec: dict) -> None:
 
 
 def config_overrides(args) -> dict:
-    """``--set KEY=VALUE`` pairs as TeleopConfig fields (values typed as the field's default), plus the speed-up mode's."""
-    from dataclasses import fields
-
+    """``--set KEY=VALUE`` pairs as TeleopConfig fields (:func:`stagegym.config_flags.parse_set`), plus the speed-up mode's."""
+    from stagegym.config_flags import parse_set
     from stagegym.wrappers.teleop import TeleopConfig
 
-    types = {f.name: type(f.default) for f in fields(TeleopConfig)}
-    out = {"stride": 2, "predictions": 2} if args.speedup else {}
-    for pair in args.set:
-        key, sep, value = pair.partition("=")
-        if not sep or key not in types or types[key] not in (int, float, str):
-            raise SystemExit(f"--set {pair!r}: expected KEY=VALUE with KEY a TeleopConfig field of type int, float or str ({sorted(k for k, t in types.items() if t in (int, float, str))}).")
-        out[key] = types[key](value)
-    return out
+    try:
+        pairs = parse_set(TeleopConfig, args.set)
+    except ValueError as exc:
+        raise SystemExit(str(exc)) from exc
+    return {**({"stride": 2, "predictions": 2} if args.speedup else {}), **pairs}
 
 
 def settings(args) -> list[str]:
