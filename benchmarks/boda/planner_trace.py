@@ -75,15 +75,24 @@ def trace(model: BODAReward, task: str, seed: int, steer: str, max_steps: int) -
     base = gym.make(f"stagegym/{task}-v0", obs_mode="pixels", **model.env_kwargs())
     env = make_reward("dense", base) if steer == "dense" else BODAWrapper(base, model)
     planner = CEMPlanner(env, replace(PLANNER, seed=seed))
-    obs, info = env.reset(seed=seed)
     state = model.init_state(1)
-    out, state = model.score({"pixels": obs[None]}, state)
+
+    def verdicts(obs: np.ndarray):
+        """BODA's output on this frame: the wrapper's own when BODA steers, else scored here alongside."""
+        nonlocal state
+        if steer != "dense":
+            return env.last_output
+        out, state = model.score({"pixels": obs[None]}, state)
+        return out
+
+    obs, info = env.reset(seed=seed)
+    out = verdicts(obs)
     passes, fails = [], []
     done_prev = np.asarray(info["stages_done"], bool).copy()
     sim_ends: dict[int, int] = {}
     for t in range(1, max_steps + 1):
         obs, _, terminated, truncated, info = env.step(planner(obs))
-        out, state = model.score({"pixels": obs[None]}, state)
+        out = verdicts(obs)
         done = np.asarray(info["stages_done"], bool)
         for k in np.flatnonzero(done & ~done_prev):
             sim_ends[int(k)] = t

@@ -51,10 +51,9 @@ class BODAConfig:
             thresholds on (0: calibrate on the training episodes).
         classifier_target: what ``C_s`` learns: ``progress`` (default): the progress through stage ``s``,
             0 at its start to 1 at its end (and after), a soft label for an unweighted BCE, so that the
-            planner's reward rises as the robot nears the stage end (with 600 steps and the binary record's
-            positive weight, ``C_s`` reached alpha at the true end of only 15 % of held-out Push a Ball
-            ``start_pose`` stages and of none of its ``retract`` stages; 2,000 unweighted steps: 70 % and 90 %,
-            within two frames 90 % and 90 %); ``done``: the simulator's binary stage record (positives weighted up)
+            planner's reward rises as the robot nears the stage end (how often ``C_s`` reaches alpha at the
+            true stage ends of held-out experts, with these settings and with the earlier 600 weighted steps:
+            ``benchmarks/boda/planner_trace_*.md``); ``done``: the simulator's binary stage record (positives weighted up)
             (flat until the very end: CEM planning on Push a Ball got ``C_0`` no higher than 0.26 in 200 steps,
             against 0.97 with progress targets).
         classifier_kinds: episode kinds the stage classifiers learn from (experts and random, not the
