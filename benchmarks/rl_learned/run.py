@@ -427,16 +427,11 @@ def table() -> str:
     return "\n".join(lines)
 
 
-def _auroc(pos: list[float], neg: list[float]) -> float:
-    """P(a positive scores above a negative), ties count half."""
-    if not pos or not neg:
-        return float("nan")
-    return float(np.mean([(p > n) + 0.5 * (p == n) for p in pos for n in neg]))
-
-
 def diagnose_table() -> list[str]:
     """``diagnose.csv`` of this task (plain scoring options), per saved agent and per number of stages the
     simulator saw done: what the learned reward says of those fresh-seed episodes."""
+    from stagegym.wrappers.quality import auroc
+
     path = HERE / "diagnose.csv"
     rows = [r for r in csv.DictReader(path.open()) if r["env"] == ENV and json.loads(r["reward_options"] or "{}") == {}] if path.exists() else []
     out = ["| agent | stages done (simulator) | episodes | learned stage at the end (count per stage) | learned final potential | learned return | dense return | steps |",
@@ -452,7 +447,7 @@ def diagnose_table() -> list[str]:
         succ = [float(r["learned_return"]) for r in mine if r["success"] == "1"]
         fail = [float(r["learned_return"]) for r in mine if r["success"] != "1"]
         corr = [float(r["step_corr"]) for r in mine if r["step_corr"] not in ("", "nan")]
-        out.append(f"| {agent} | *all* | {len(mine)} | AUROC of the learned return, success vs failure: {_auroc(succ, fail):.2f} | | | "
+        out.append(f"| {agent} | *all* | {len(mine)} | AUROC of the learned return, success vs failure: {auroc(succ, fail):.2f} | | | "
                    f"per-step corr. with dense, median: {np.median(corr):.2f} | |")  # fmt: skip
     return out
 
