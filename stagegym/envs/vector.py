@@ -2,15 +2,17 @@
 
 ``gym.make_vec("stagegym/PushBall-v0", num_envs=8, vectorization_mode="vector_entry_point")`` builds one
 (every stagegym id registers it as its ``vector_entry_point``). Why not Gymnasium's ``AsyncVectorEnv``:
-one control step of an ABB task is ~0.7 ms, and the pipe round trip plus pickling per step eats a core;
-on 2 cores ``AsyncVectorEnv`` is slower than one env. Here the N envs live in one process, split in
-``num_threads`` shards; each shard's physics is one persistent ``mujoco.batch.Batch`` (one ``MjData`` per
-env) whose ``step`` holds no GIL, run on persistent threads (shard 0 on the calling thread), while the
-controller, stage checks and observations run here, array operations where a family provides them.
-Pixel envs give each shard a thread of its own for its Python, physics and rendering (GL contexts stay on
-the thread that made them). Why ``mujoco.batch`` rather than ``mujoco.rollout``: a rollout returns only
-``mjSTATE_FULLPHYSICS`` rows, so the solver's warm start would be lost between control steps and the
-envs would drift from single envs; a persistent batch saves the whole ``mjSTATE_INTEGRATION`` row.
+one control step of an ABB task is ~0.3 ms, and the pipe round trip plus pickling per step eats a core;
+on 2 cores ``AsyncVectorEnv`` is slower than one env. Here the N envs live in one process. With state
+observations their physics is one persistent ``mujoco.batch.Batch`` (one ``MjData`` per env) that steps
+all N on ``num_threads`` of MuJoCo's own threads in one call that holds no GIL, while the controller,
+stage checks and observations run on the calling thread, array operations where a family provides them
+(see ``stagegym.envs.batched_sim.Shards`` for why not Python worker threads). Pixel envs, and families
+that step their own physics in Python, are split in ``num_threads`` shards, each with a thread of its
+own for its Python, physics and rendering (GL contexts stay on the thread that made them). Why
+``mujoco.batch`` rather than ``mujoco.rollout``: a rollout returns only ``mjSTATE_FULLPHYSICS`` rows, so
+the solver's warm start would be lost between control steps and the envs would drift from single envs;
+a persistent batch saves the whole ``mjSTATE_INTEGRATION`` row.
 
 Exactness: env i of a StageVectorEnv gives bit for bit what ``gym.make(id)`` gives with the same seeds
 and actions (observations, rewards, terminated/truncated, infos, through resets; tests check it). The
@@ -77,6 +79,11 @@ class BatchedHooks:
     def after_reset(self, j: int) -> None:
         """Env ``j`` was just reset (a subclass refreshes what it keeps per env)."""
 
+    def close(self) -> None:
+        """Drop the references to the shard (a subclass also drops the arrays it bound from its batch, which
+        keep the batch and its threads alive)."""
+        self.shard = None
+
 
 class StageVectorEnv(VectorEnv):
     """``num_envs`` copies of a stagegym task, stepped together.
@@ -85,9 +92,7 @@ class StageVectorEnv(VectorEnv):
     ``max_episode_steps`` (default: the task's, as ``gym.make`` applies it), ``autoreset_mode``
     (``AutoresetMode.NEXT_STEP``, the Gymnasium default, or ``SAME_STEP``: the final observation and info
     in ``info["final_obs"]`` / ``info["final_info"]``), ``num_threads`` (physics threads; default: the
-    CPU count, at most ``num_envs``), ``overlap`` (state obs; default False: all controls, then the physics of
-    all shards at once, one on this thread; True: each shard's physics starts as soon as its controls are
-    written, beside this thread's Python for the next shard; see ``stagegym.envs.batched_sim.Shards``) and the env's own kwargs (``obs_mode``, ``width``, ``reward_type``, ...).
+    CPU count, at most ``num_envs``) and the env's own kwargs (``obs_mode``, ``width``, ``reward_type``, ...).
 
     ``reset(seed=s)`` seeds env i with ``s + i`` (or a list, one per env), as ``SyncVectorEnv`` does;
     ``options={"reset_mask": mask}`` resets only some. ``info`` holds the single env's ground-truth keys
@@ -103,7 +108,6 @@ class StageVectorEnv(VectorEnv):
         max_episode_steps: int | None = None,
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
         num_threads: int | None = None,
-        overlap: bool = False,
         **env_kwargs: Any,
     ) -> None:
         if isinstance(env_class, str):
@@ -129,9 +133,9 @@ class StageVectorEnv(VectorEnv):
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.frame_skip = first.frame_skip
 
-        # state observations: pipelined (Python here, physics on worker threads); pixels: each shard on
-        # its own thread, rendering included (see Shards)
-        sh = Shards.build(self.envs, num_threads, pipelined=first.obs_mode == "state", overlap=bool(overlap))
+        # state observations: fused (Python here, the physics of all envs in one call on MuJoCo's threads);
+        # pixels: each shard on its own thread, rendering included (see Shards)
+        sh = Shards.build(self.envs, num_threads, fused=first.obs_mode == "state")
         self._sh = sh
         self._slices, self._shards, self._hooks = sh.slices, sh.physics, sh.hooks
         self.num_threads = sh.threads
@@ -234,7 +238,8 @@ class StageVectorEnv(VectorEnv):
 
     @property
     def threads_alive(self) -> int:
-        """Worker threads still running (0 after ``close()``)."""
+        """Python worker threads still running (pixel envs; 0 after ``close()``). MuJoCo's own threads of
+        a state env are freed by ``close()`` too."""
         return self._sh.threads_alive
 
     def call(self, name: str, *args: Any, **kwargs: Any) -> tuple[Any, ...]:

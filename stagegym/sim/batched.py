@@ -7,9 +7,9 @@ and the batched envs drift from single envs after a few steps. ``mujoco.batch.Ba
 ``mjSTATE_INTEGRATION`` row (warm start included) and can stop a step after the velocity stage, exactly
 like :meth:`stagegym.envs.base.StageEnv._simulate` does. Its calls release the GIL.
 
-A :class:`PhysicsShard` is one such batch over a fixed slice of the envs; a :class:`ShardPool` runs one
-callable per shard on persistent threads (the calling thread takes shard 0), so that while one shard's
-Python (controller, stage checks, observations) holds the GIL, the other shards' physics runs.
+A :class:`PhysicsShard` is one such batch over a fixed slice of the envs, stepped on ``nthread`` threads of
+MuJoCo's own pool; a :class:`ShardPool` runs one callable per shard on persistent Python threads (the
+calling thread takes shard 0), for work that must stay with one thread (rendering).
 """
 
 from __future__ import annotations
@@ -17,7 +17,6 @@ from __future__ import annotations
 import queue
 import threading
 from collections.abc import Callable, Sequence
-from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Any
 
 import mujoco
@@ -31,8 +30,9 @@ _NONE = int(mujoco.mjtStage.mjSTAGE_NONE)
 
 
 class PhysicsShard:
-    """The physics of a few envs: one persistent ``mujoco.batch.Batch`` (one MjData per env), stepped on
-    the calling thread.
+    """The physics of a few envs: one persistent ``mujoco.batch.Batch`` (one MjData per env), called from
+    the calling thread, its simulations stepped on ``nthread`` threads (MuJoCo's pool; the caller is one
+    of them, so ``nthread=1`` starts none).
 
     Each env keeps its own ``MjModel`` (``set_models``), so a family that edits its model at run time (a
     heightfield, a mass) stays exact. The env's own ``MjData`` stays the place its Python hooks read and
@@ -40,11 +40,14 @@ class PhysicsShard:
     :meth:`fetch` copies the whole stepped ``MjData`` back out (about 5 us).
     """
 
-    def __init__(self, models: Sequence[mujoco.MjModel]) -> None:
+    def __init__(self, models: Sequence[mujoco.MjModel], nthread: int = 1) -> None:
         if not models:
             raise ValueError("PhysicsShard needs at least one model.")
+        if nthread < 1:
+            raise ValueError(f"PhysicsShard needs nthread >= 1; got {nthread}.")
         self.models = list(models)
-        self.batch = mujoco.batch.Batch(self.models[0], nsim=len(self.models), nthread=1, persistent=True)
+        self.nthread = int(min(nthread, len(self.models)))
+        self.batch = mujoco.batch.Batch(self.models[0], nsim=len(self.models), nthread=self.nthread, persistent=True)
         self.batch.set_models(self.models)
         self.state = self.batch.state  # (n, nstate) live rows, mjSTATE_INTEGRATION
 
@@ -74,12 +77,18 @@ class PhysicsShard:
         """Copy simulation ``j``'s whole ``MjData`` into ``data``."""
         self.batch.get_data(j, data)
 
+    def close(self) -> None:
+        """Free the batch and its threads (the shard is unusable afterwards)."""
+        self.batch = self.state = None
+
 
 class OwnPhysics:
     """The physics of envs whose family steps its own physics (overrides ``StageEnv._simulate``, e.g. to
     update a soil model between substeps): each env's ``_simulate`` on its own ``MjData``, with the
     :class:`PhysicsShard` interface, so the batched envs stay exact for such a family too (its physics
     runs on the pool's threads, but not inside one MuJoCo call)."""
+
+    nthread = 1
 
     def __init__(self, envs: Sequence[Any]) -> None:
         self.envs = list(envs)
@@ -100,6 +109,9 @@ class OwnPhysics:
 
     def fetch(self, j: int, data: mujoco.MjData) -> None:
         """Nothing to copy: the env's own data is the simulation."""
+
+    def close(self) -> None:
+        """Nothing to free: the envs own their data."""
 
 
 class ShardPool:
@@ -174,35 +186,3 @@ class ShardPool:
             q.put(None)
         for t in self._threads:
             t.join(timeout=10.0)
-
-
-class PhysicsPool:
-    """``threads`` persistent workers that only run physics calls (GIL-free inside MuJoCo).
-
-    The pipelined stepping of the batched envs: the calling thread runs all the Python (controller,
-    stage checks, observations) and hands each shard's ``step`` to a worker as soon as its controls are
-    written, so one shard's Python overlaps the others' physics. Unlike :class:`ShardPool`, whose threads
-    each run a shard's Python too, the workers here barely touch the GIL, so the threads do not queue
-    for it at every small MuJoCo call (the cost that made thread-per-shard stepping scale badly).
-    """
-
-    def __init__(self, threads: int, name: str = "stagegym-physics") -> None:
-        if threads < 1:
-            raise ValueError(f"PhysicsPool needs at least one thread; got {threads}.")
-        self.threads = threads
-        self._executor = ThreadPoolExecutor(max_workers=threads, thread_name_prefix=name)
-        self.closed = False
-
-    def submit(self, fn: Callable[..., Any], *args: Any) -> Future:
-        if self.closed:
-            raise RuntimeError("PhysicsPool.submit after close(); make a new batched env.")
-        return self._executor.submit(fn, *args)
-
-    @property
-    def threads_alive(self) -> int:
-        return sum(t.is_alive() for t in getattr(self._executor, "_threads", ()))
-
-    def close(self) -> None:
-        if not self.closed:
-            self.closed = True
-            self._executor.shutdown(wait=True)

@@ -3,6 +3,8 @@ same scores and plans as stepping them one after another, and the threads go awa
 
 from __future__ import annotations
 
+import os
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -69,8 +71,10 @@ def test_batched_sim_matches_simulate_and_closes():
     env = gym.make("stagegym/Tetris-v0").unwrapped
     env.reset(seed=2)
     root = env.get_state()
+    before = len(os.listdir("/proc/self/task"))
     sim = BatchedSim(env, 3, num_threads=2)
     assert sim.num_threads == 2
+    assert len(os.listdir("/proc/self/task")) == before + 1  # MuJoCo's pool: the caller and one more
     twin = env.copy()
     acts = np.random.default_rng(1).uniform(-1, 1, (12, 3, 5))
     sim.set_state(root)
@@ -82,9 +86,8 @@ def test_batched_sim_matches_simulate_and_closes():
             assert (got[0][0], got[1][0], got[2][0]) == tuple(expected)
         np.testing.assert_array_equal(sim.envs[i].get_state(), twin.get_state())
     sim.simulate(acts[0], None)
-    assert sim.threads_alive >= 1
     sim.close()
-    assert sim.threads_alive == 0
+    assert sim.threads_alive == 0 and len(os.listdir("/proc/self/task")) == before
     with pytest.raises(RuntimeError, match="closed"):
         sim.simulate(acts[0], None)
     with pytest.raises(ValueError, match="threads"):

@@ -4,6 +4,7 @@ autoreset, seeds, divergence, threads."""
 from __future__ import annotations
 
 import math
+import os
 import threading
 
 import gymnasium as gym
@@ -26,7 +27,6 @@ def make_pair(env_id: str, n: int, *, mode: AutoresetMode = AutoresetMode.NEXT_S
     batched = gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point", autoreset_mode=mode, **kwargs)
     steps = kwargs.pop("max_episode_steps", None)
     kwargs.pop("num_threads", None)
-    kwargs.pop("overlap", None)
     ref = SyncVectorEnv([lambda: gym.make(env_id, max_episode_steps=steps, **kwargs) for _ in range(n)], autoreset_mode=mode)
     return batched, ref
 
@@ -106,15 +106,16 @@ def test_exact_against_single_envs_through_resets(env_id):
         ref.close()
 
 
-@pytest.mark.parametrize(("num_threads", "overlap", "control"), [(1, False, "joint"), (2, False, "ee"), (3, False, "ee"), (2, True, "ee")])
-def test_exact_in_every_stepping_mode(num_threads, overlap, control):
-    # 9 envs: shards of 9, 4-5 (array hooks), 3 (per-env hooks), 2-3 (per-env, overlapped)
-    batched, ref = make_pair("stagegym/Tetris-v0", 9, max_episode_steps=15, num_threads=num_threads, overlap=overlap, control=control)
+@pytest.mark.parametrize(("n", "num_threads", "control"), [(9, 1, "joint"), (9, 2, "ee"), (9, 3, "ee"), (3, 2, "ee")])
+def test_exact_in_every_stepping_mode(n, num_threads, control):
+    # one batch on 1-3 MuJoCo threads; 9 envs run the ABB array hooks, 3 the per-env ones
+    batched, ref = make_pair("stagegym/Tetris-v0", n, max_episode_steps=15, num_threads=num_threads, control=control)
     try:
         rng = np.random.default_rng(7)
         shape = batched.action_space.shape
         counts = run_side_by_side(batched, ref, lambda t, obs: rng.uniform(-1, 1, shape).astype(np.float32), 35, seed=1)
-        assert counts["done"] >= 10
+        assert batched.unwrapped.num_threads == num_threads
+        assert counts["done"] >= n
     finally:
         batched.close()
         ref.close()
@@ -328,20 +329,29 @@ def test_a_diverging_env_truncates_alone():
         ref.close()
 
 
+def os_threads() -> int:
+    """Threads of this process as the kernel counts them (MuJoCo's own pool included)."""
+    return len(os.listdir("/proc/self/task"))
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self/task"), reason="counts threads through /proc")
 @pytest.mark.parametrize("obs_mode", ["state", "pixels"])
 def test_close_frees_the_threads(obs_mode):
-    before = threading.active_count()
+    before, before_os = threading.active_count(), os_threads()
     venv = gym.make_vec("stagegym/PushBall-v0", num_envs=4, vectorization_mode="vector_entry_point", num_threads=3, obs_mode=obs_mode, width=16, height=16)
     inner = venv.unwrapped
     venv.reset(seed=0)
     venv.step(np.zeros((4, 5), np.float32))
-    # state: the caller runs the Python (and a small shard's physics, if any), workers (started as
-    # needed) the other shards; pixels: the caller runs shard 0, 2 threads the others
-    assert 1 <= inner.num_threads <= 3
-    assert 1 <= inner.threads_alive <= 3 if obs_mode == "state" else inner.threads_alive == 2
+    assert inner.num_threads == 3
+    if obs_mode == "state":  # one batch on 3 MuJoCo threads, the caller being one: no Python thread
+        assert inner.threads_alive == 0 and os_threads() == before_os + 2
+    else:  # 3 shards, the caller running shard 0: 2 Python threads (the GL contexts may add their own)
+        assert inner.threads_alive == 2 and os_threads() >= before_os + 2
     venv.close()
     assert inner.threads_alive == 0 and inner.closed
     assert threading.active_count() <= before
+    if obs_mode == "state":
+        assert os_threads() == before_os
     with pytest.raises(RuntimeError, match="closed"):
         inner.step(np.zeros((4, 5), np.float32))
     venv.close()  # twice is harmless

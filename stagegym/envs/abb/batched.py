@@ -61,6 +61,10 @@ class AbbBatchedHooks(BatchedHooks):
         self._qpos, self._qvel, self._ctrl = b.bind("qpos"), b.bind("qvel"), b.bind("ctrl")
         self._site_xpos, self._site_xmat = b.bind("site_xpos"), b.bind("site_xmat")
 
+    def close(self) -> None:
+        super().close()
+        self._qpos = self._qvel = self._ctrl = self._site_xpos = self._site_xmat = None
+
     def apply_actions(self, ids: np.ndarray, actions: np.ndarray) -> None:
         self._per_env = len(ids) < VECTOR_FROM
         if self._per_env:  # a few envs: the array calls cost more than the per-env float code (measured)
