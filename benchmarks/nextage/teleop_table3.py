@@ -138,7 +138,7 @@ def config_overrides(args) -> dict:
 def settings(args) -> list[str]:
     """What sets this run's model apart beyond mode and demonstration count: the demonstrations' action noise
     where it is not the default, then the ``--set`` pairs (part of record keys and file names)."""
-    return ([f"noise={args.noise:g}"] if args.noise != NOISE else []) + sorted(args.set)
+    return ([f"noise={args.noise:g}"] if args.noise != NOISE else []) + sorted(args.set) + ([f"retry={args.retry:g}"] if args.retry > 0 else [])
 
 
 def variant(args) -> tuple[str, str]:
@@ -156,9 +156,18 @@ def fit_model(args):
 
     data_dir = Path(args.data_dir)
     data_dir.mkdir(parents=True, exist_ok=True)
-    demos = data_dir / f"demos{args.demos}_s{args.train_seed}{'' if args.noise == NOISE else f'_n{args.noise:g}'}.h5"
+    retry = f"_retry{args.retry:g}" if args.retry > 0 else ""
+    demos = data_dir / f"demos{args.demos}_s{args.train_seed}{'' if args.noise == NOISE else f'_n{args.noise:g}'}{retry}.h5"
     if not demos.exists() or len(load(demos)) != args.demos:  # a collection cut short keeps what it wrote
-        collect(ENV_ID, args.demos, 0, demos, seed=args.train_seed, noise=args.noise, progress=False, env_kwargs={"cloth": "trained"}, overwrite=True)
+        driver = None
+        if args.retry > 0:  # the operator's missed-grasp recoveries (FoldOperator's retry)
+            from stagegym.envs.nextage.cloth_fold import FoldOperator
+
+            def driver(env):
+                return FoldOperator(env, noise=args.noise, retry=args.retry)
+
+        collect(ENV_ID, args.demos, 0, demos, seed=args.train_seed, noise=args.noise, progress=False, env_kwargs={"cloth": "trained"}, overwrite=True,
+                driver=driver)  # fmt: skip
     tag, _ = variant(args)
     path = data_dir / f"teleop_{tag}.zip"
     if path.exists():
@@ -199,6 +208,7 @@ def main() -> None:
     ap.add_argument("--disturb-step", type=int, default=8)
     ap.add_argument("--shift", type=float, default=0.04)
     ap.add_argument("--noise", type=float, default=NOISE, help="the operator's action noise in the demonstrations")
+    ap.add_argument("--retry", type=float, default=0.0, help="the share of demonstrations with a missed grasp the operator recovers from (FoldOperator's retry)")
     ap.add_argument("--speedup", action="store_true", help="the paper's speed-up mode: demos subsampled by 2, predict twice, execute once")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a TeleopConfig field for the model (repeatable), e.g. lr_schedule=cosine")

@@ -193,3 +193,47 @@ def test_disturbing_the_cloth_moves_it_lets_go_and_the_operator_can_fold_again()
         if term or trunc:
             break
     assert info["is_success"]
+
+
+def test_retry_operator_misses_off_the_cloth_then_grasps_again_and_folds():
+    from stagegym.envs.nextage.cloth_fold import FoldOperator
+
+    env = ClothFoldEnv()
+    obs, info = env.reset(seed=1000)
+    op = FoldOperator(env, retry=1.0, seed=0)
+    corner = env.cloth.corner_positions()[op.corner, :2]
+    assert np.linalg.norm(op.aim - corner) > 0.03 and op.aim is not op.point  # the first aim is off the cloth
+    grabbed_before_retry = False
+    for _ in range(250):
+        obs, _, term, trunc, info = env.step(op.act(obs))
+        grabbed_before_retry |= info["grabbed"] and op.retries == 0
+        if term or trunc:
+            break
+    assert op.retries == 1 and not grabbed_before_retry and info["is_success"]
+    # the plain operator is unchanged: retry 0 draws nothing more from its random stream
+    env.reset(seed=1000)
+    plain, again = FoldOperator(env, seed=3), FoldOperator(env, seed=3, retry=0.0)
+    assert plain.aim is plain.point and np.array_equal(plain.point, again.point) and plain.speed == again.speed
+    with pytest.raises(ValueError, match=r"retry is a share of episodes, in \[0, 1\]; got 1.5"):
+        FoldOperator(env, retry=1.5)
+
+
+def test_relay_operator_lays_short_lets_go_grasps_again_and_folds():
+    from stagegym.envs.nextage.cloth_fold import FoldOperator
+
+    env = ClothFoldEnv()
+    obs, info = env.reset(seed=1000)
+    op = FoldOperator(env, relay=1.0, seed=0)
+    assert op.mistake_span is None and 0.55 <= op.short <= 0.8
+    gap_at_release, steps = None, 0
+    for steps in range(1, 251):
+        before = op.phase
+        obs, _, term, trunc, info = env.step(op.act(obs))
+        if before == "lay" and op.phase == "release":
+            gap_at_release = env.fold_gap()
+            assert not info["folded"]  # laid short: not a fold yet
+        if term or trunc:
+            break
+    assert gap_at_release > 0.2 and op.retries == 1 and op.short is None and info["is_success"]
+    first, end = op.mistake_span
+    assert 0 < first < end < steps  # the short carry, lay and release: after the grasp, before the re-grasp

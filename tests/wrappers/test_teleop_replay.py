@@ -178,6 +178,51 @@ def test_an_ensemble_averages_its_members_and_survives_a_save(ds, tmp_path):
         TeleopConfig(ensemble=0).validate()
 
 
+def test_a_chunk_horizon_feeds_copies_and_executes_the_first_future_row(model, ds):
+    c = TeleopConfig(**{**TINY, "window": 5, "horizon": 3})
+    # training windows: the last horizon - 1 steps padded with the last row, the future replaced by copies
+    rows = np.arange(6, dtype=np.float32)[:, None].repeat(c.row, 1)
+    wins = train.windows(rows, [slice(0, 6)], c)
+    assert wins.shape == (6, 5, c.row)  # one window per step, as with horizon 1
+    np.testing.assert_array_equal(wins[1, :, 0], [0, 0, 1, 2, 3])  # row 0 observed, rows 1-3 its future
+    np.testing.assert_array_equal(wins[3, :, 0], [1, 2, 3, 4, 5])
+    np.testing.assert_array_equal(wins[-1, :, 0], [3, 4, 5, 5, 5])
+    assert train.windows(rows, [slice(0, 6)], TeleopConfig(**{**TINY, "window": 5})).shape == (6, 5, c.row)
+    inp = train.copied_forward(torch.as_tensor(wins[3:4]), 3).numpy()
+    np.testing.assert_array_equal(inp[0, :, 0], [1, 2, 2, 2, 2])  # the three future rows hold the newest observed one
+    np.testing.assert_array_equal(train.copied_forward(torch.as_tensor(wins[3:4])).numpy()[0, :, 0], [1, 2, 3, 4, 4])  # horizon 1: as before
+    # online: the newest observed row copied into the last three rows, the first of them executed
+    m = TeleopModel(c)
+    m.fitted_on = model.fitted_on
+    seen = []
+    net = m.tdnn
+
+    def record(x):
+        seen.append(x.clone().numpy())
+        return net(x)
+
+    m.tdnn = record
+    window = np.random.default_rng(1).normal(size=(2, 5, c.row)).astype(np.float32)
+    nxt = m.predict(window)
+    np.testing.assert_array_equal(seen[0][:, :2], window[:, 3:])
+    np.testing.assert_array_equal(seen[0][:, 2:], np.repeat(window[:, -1:], 3, axis=1))
+    with torch.no_grad():
+        np.testing.assert_array_equal(nxt, net(torch.as_tensor(seen[0])).numpy()[:, -3])
+    with pytest.raises(ValueError, match=r"horizon must be below window \(5\)"):
+        TeleopConfig(**{**TINY, "window": 5, "horizon": 5}).validate()
+    assert TeleopConfig().horizon == 1
+
+
+def test_dcae_from_keeps_the_dcae_and_refits_the_tdnn(model, ds):
+    c = TeleopConfig(**{**TINY, "horizon": 2, "tdnn_steps": 20})
+    m = TeleopModel(c).fit(ds, dcae_from=model)
+    assert m.dcae is model.dcae and m.losses["dcae"] == model.losses["dcae"]
+    np.testing.assert_array_equal(m.mean, model.mean)  # the same features, the same standardisation
+    assert len(m.losses["tdnn"]) == 20 and m.fitted
+    with pytest.raises(ValueError, match=r"other settings \(\['features'\]\)"):
+        TeleopModel(TeleopConfig(**{**TINY, "features": 5})).fit(ds, dcae_from=model)
+
+
 # ------------------------------------------------------------------ blending and the wrapper
 def test_blend_is_equation_one():
     out, pred = np.array([1.0, -1.0, 0.5]), np.array([-0.5, 0.5, 0.5])
@@ -308,3 +353,21 @@ def test_agent_learns_and_acts(ds, saved):
     twin = TeleopReplayAgent(demo_cloth="trained")._demo_factory(lambda: make_env(cloth="untrained"))()
     assert twin.unwrapped.cloth_types == ("A", "B", "C")
     twin.close()
+
+
+def test_window_weights_draw_only_weighted_windows_and_bad_ones_are_refused(model, ds):
+    c = TeleopConfig(**{**TINY, "tdnn_steps": 150})
+    rng = np.random.default_rng(0)
+    wins = rng.normal(size=(40, c.window, c.row)).astype(np.float32)
+    weights = np.zeros(40)
+    weights[:4] = 1.0  # four windows only: the TDNN learns those and never sees the rest as targets
+    net, losses = train.train_tdnn(c, [wins], weights)
+    with torch.no_grad():
+        t = torch.as_tensor(wins)
+        err = ((net(train.copied_forward(t)) - t) ** 2).mean(dim=(1, 2)).numpy()
+    assert err[:4].mean() < 0.5 * err[4:].mean() and len(losses) == 150
+    for bad in (np.zeros(40), np.ones(39), -np.ones(40)):
+        with pytest.raises(ValueError, match="window weights must be 40 finite values >= 0"):
+            train.train_tdnn(c, [wins], bad)
+    with pytest.raises(ValueError, match=r"row_weights must hold one weight per expert frame"):
+        TeleopModel(TeleopConfig(**{**TINY, "tdnn_steps": 5})).fit(ds, dcae_from=model, row_weights=np.ones(3))

@@ -42,7 +42,12 @@ class TeleopConfig:
         colour_jitter: share of training frames whose colour channels are permuted and saturation and
             brightness changed (the DCAE and the TDNN's features), so a cloth of an unseen colour still
             reads as a cloth.
-        next_weight: extra weight of the window's newest row (the prediction) in the TDNN loss.
+        next_weight: extra weight of the window's newest row (the prediction) in the TDNN loss; with a
+            ``horizon`` above 1, of the ``horizon`` future rows (their mean error).
+        horizon: future rows the TDNN predicts (a chunk of commands): the window's last ``horizon`` rows hold
+            copies of the newest observed one, the TDNN reconstructs them as the next ``horizon`` steps and the
+            first of them is executed (1: the paper's next step only). The window keeps ``window`` rows in all,
+            so ``window - horizon`` of them are observed rows (15 of 16 with ``horizon`` 1).
         ensemble: TDNNs fitted from different initialisations and mini-batch draws on the same windows, their
             reconstructions averaged (1: the paper's single network). Closed-loop generation compounds one
             network's idiosyncratic errors; an average of a few cancels part of them.
@@ -70,6 +75,7 @@ class TeleopConfig:
     input_noise: float = 0.05
     colour_jitter: float = 0.5
     next_weight: float = 4.0
+    horizon: int = 1
     ensemble: int = 1
     w_imitation: float = 0.1
     w_progress: float = 1.0
@@ -86,12 +92,14 @@ class TeleopConfig:
             raise ValueError(f"TeleopConfig.channels must be 1-5 widths in 1-512; got {self.channels}.")
         for name, lo, hi in (("hidden", 1, 4096), ("features", 1, 512), ("window", 2, 200), ("tdnn_middle", 1, 4096),
                              ("stride", 1, 8), ("predictions", 1, 8), ("dcae_steps", 0, 10**7), ("tdnn_steps", 1, 10**7),
-                             ("dcae_batch", 1, 10**5), ("tdnn_batch", 1, 10**5), ("neighbours", 1, 1000), ("ensemble", 1, 16)):  # fmt: skip
+                             ("dcae_batch", 1, 10**5), ("tdnn_batch", 1, 10**5), ("neighbours", 1, 1000), ("ensemble", 1, 16), ("horizon", 1, 16)):  # fmt: skip
             value = getattr(self, name)
             if not lo <= value <= hi:
                 raise ValueError(f"TeleopConfig.{name} must be in [{lo}, {hi}]; got {value}.")
         if not self.lr > 0 or not 0 <= self.dcae_beta1 < 1 or not 0 <= self.tdnn_beta1 < 1:
             raise ValueError(f"TeleopConfig: lr must be > 0 and the betas in [0, 1); got {self.lr}, {self.dcae_beta1}, {self.tdnn_beta1}.")
+        if self.horizon >= self.window:
+            raise ValueError(f"TeleopConfig.horizon must be below window ({self.window}), so one observed row is left; got {self.horizon}.")
         if self.lr_schedule not in ("constant", "cosine"):
             raise ValueError(f"TeleopConfig.lr_schedule must be 'constant' or 'cosine'; got {self.lr_schedule!r}.")
         if self.input_noise < 0 or not 0 <= self.colour_jitter <= 1 or self.next_weight < 0:

@@ -134,9 +134,11 @@ class TeleopModel(RewardModel):
     @torch.no_grad()
     def predict(self, window: np.ndarray) -> np.ndarray:
         """The next row ``(B, row)`` after each window: the TDNN's reconstruction of a new newest row that
-        holds copies of the current newest one (the last executed motion)."""
-        inp = np.concatenate([window[:, 1:], window[:, -1:]], axis=1)
-        return self.tdnn(torch.as_tensor(inp)).numpy()[:, -1].astype(np.float32)
+        holds copies of the current newest one (the last executed motion). With ``horizon`` H above 1 the
+        input ends with H such copies and the first of the H future rows reconstructed is the next row."""
+        h = self.config.horizon
+        inp = np.concatenate([window[:, h:], np.repeat(window[:, -1:], h, axis=1)], axis=1)
+        return self.tdnn(torch.as_tensor(inp)).numpy()[:, -h].astype(np.float32)
 
     def generate(self, window: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(next row, window)``: ``predictions`` steps ahead, each intermediate prediction slid into the window."""
@@ -155,18 +157,37 @@ class TeleopModel(RewardModel):
         return self.reference_progress[near].mean(axis=1).astype(np.float64)
 
     # ------------------------------------------------------------------ fitting
-    def fit(self, dataset: Any) -> TeleopModel:
-        """Train the DCAE on the demonstrations' frames, then the TDNN on their windows (see :mod:`.train`)."""
+    def fit(self, dataset: Any, dcae_from: TeleopModel | None = None, row_weights: np.ndarray | None = None) -> TeleopModel:
+        """Train the DCAE on the demonstrations' frames, then the TDNN on their windows (see :mod:`.train`).
+
+        ``dcae_from``: a fitted model whose DCAE is kept instead of training one (its image settings must be
+        this config's), so TDNN settings are compared on the same image features; only the TDNN is trained.
+        ``row_weights``: one weight per frame of the expert episodes, in order; a TDNN window is drawn in
+        proportion to the weight of the first row it predicts (0: a demonstrated mistake, seen as input only)."""
         c = self.config
         seq = train.sequences(dataset, c)
-        self.dcae, self.losses["dcae"] = train.train_dcae(c, seq.frames)
+        if dcae_from is not None:
+            dcae_from._need_fitted()
+            keys = ("size", "channels", "hidden", "features")
+            differ = [k for k in keys if getattr(dcae_from.config, k) != getattr(c, k)]
+            if differ:
+                raise ValueError(f"teleop-replay: dcae_from's DCAE has other settings ({differ}) than this config's.")
+            self.dcae, self.losses["dcae"] = dcae_from.dcae, list(dcae_from.losses["dcae"])
+        else:
+            self.dcae, self.losses["dcae"] = train.train_dcae(c, seq.frames)
         plain = train.encode(self.dcae, seq.frames)
         self.mean = np.concatenate([plain.mean(0), seq.motors.mean(0)]).astype(np.float32)
         self.std = np.maximum(np.concatenate([plain.std(0), seq.motors.std(0)]), 1e-3).astype(np.float32)
         versions = [plain] + ([train.encode(self.dcae, seq.frames, c.colour_jitter, c.seed + 10)] if c.colour_jitter > 0 else [])
         spans = seq.spans()
         wins = [train.windows(self.standardise(f, seq.motors), spans, c) for f in versions]
-        self.tdnn, self.losses["tdnn"] = train.train_tdnn(c, wins)
+        weights = None
+        if row_weights is not None:
+            row_weights = np.asarray(row_weights, dtype=np.float32)
+            if row_weights.shape != (len(seq.motors),):
+                raise ValueError(f"teleop-replay: row_weights must hold one weight per expert frame ({len(seq.motors)}); got shape {row_weights.shape}.")
+            weights = train.windows(row_weights[:, None], spans, c)[:, -c.horizon, 0]
+        self.tdnn, self.losses["tdnn"] = train.train_tdnn(c, wins, weights)
         self.reference = self.standardise(plain, seq.motors)
         self.reference_progress = seq.progress
         meta = dataset.meta

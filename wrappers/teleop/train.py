@@ -138,31 +138,41 @@ def encode(net: DCAE, frames: np.ndarray, share: float = 0.0, seed: int = 0, bat
 
 def windows(rows: np.ndarray, spans: list[slice], config: TeleopConfig) -> np.ndarray:
     """Every window ``(M, window, row)`` of the subsampled sequences (``stride`` offsets each), the first
-    steps padded with copies of the first row, as online generation starts from a full window of the reset frame."""
-    w, out = config.window, []
+    steps padded with copies of the first row, as online generation starts from a full window of the reset frame.
+    With a ``horizon`` H the front gets ``window - H`` copies and the end ``H - 1`` copies of the last row (the
+    robot rests at home), so there is one window per step, as with H = 1, each step's future rows following it."""
+    w, h, out = config.window, config.horizon, []
     for span in spans:
         seq = rows[span]
         for offset in range(min(config.stride, len(seq))):
             sub = seq[offset :: config.stride]
-            padded = np.concatenate([np.repeat(sub[:1], w - 1, axis=0), sub])
+            padded = np.concatenate([np.repeat(sub[:1], w - h, axis=0), sub, np.repeat(sub[-1:], h - 1, axis=0)])
             out.append(np.lib.stride_tricks.sliding_window_view(padded, w, axis=0).transpose(0, 2, 1))
     return np.concatenate(out).astype(np.float32)
 
 
-def copied_forward(windows_: torch.Tensor) -> torch.Tensor:
-    """The TDNN's input for ``windows_``: the newest row replaced by the row before it (the copied motion)."""
+def copied_forward(windows_: torch.Tensor, horizon: int = 1) -> torch.Tensor:
+    """The TDNN's input for ``windows_``: the newest ``horizon`` rows (the future) replaced by copies of the row
+    before them (the copied motion)."""
     inp = windows_.clone()
-    inp[:, -1] = windows_[:, -2]
+    inp[:, -horizon:] = windows_[:, -horizon - 1 : -horizon]
     return inp
 
 
-def train_tdnn(config: TeleopConfig, versions: list[np.ndarray]) -> tuple[torch.nn.Module, list[float]]:
+def train_tdnn(config: TeleopConfig, versions: list[np.ndarray], weights: np.ndarray | None = None) -> tuple[torch.nn.Module, list[float]]:
     """Fit the TDNN on windows (``versions``: the same windows from differently jittered frames, one picked
     per sample): reconstruct the window from its copied-forward input plus noise, newest row weighted up.
+    ``weights`` (one per window, >= 0): windows are drawn in proportion to them (None: uniformly), so a
+    window of weight 0 (a demonstrated mistake to recover from, not to imitate) is never a target.
     With ``config.ensemble > 1`` each member is fitted the same way from its own seed; the losses returned
     are the members' mean per step."""
     data = torch.as_tensor(np.stack(versions))  # (V, M, window, row)
     count = data.shape[1]
+    if weights is not None:
+        weights = np.asarray(weights, dtype=np.float64)
+        if weights.shape != (count,) or not np.isfinite(weights).all() or (weights < 0).any() or weights.sum() <= 0:
+            raise ValueError(f"teleop-replay: window weights must be {count} finite values >= 0, not all 0; got shape {weights.shape}.")
+        draw = torch.as_tensor(weights / weights.sum())
     n = max(min(config.tdnn_batch, count), 2)
     members, runs = [], []
     for k in range(config.ensemble):
@@ -172,12 +182,12 @@ def train_tdnn(config: TeleopConfig, versions: list[np.ndarray]) -> tuple[torch.
         net = TDNN(config)
 
         def loss_of(net=net, gen=gen) -> torch.Tensor:
-            idx = torch.randint(count, (n,), generator=gen)
+            idx = torch.randint(count, (n,), generator=gen) if weights is None else torch.multinomial(draw, n, replacement=True, generator=gen)
             ver = torch.randint(data.shape[0], (n,), generator=gen)
             target = data[ver, idx]
-            inp = copied_forward(target) + config.input_noise * torch.randn(target.shape, generator=gen)
+            inp = copied_forward(target, config.horizon) + config.input_noise * torch.randn(target.shape, generator=gen)
             err = (net(inp) - target) ** 2
-            return err.mean() + config.next_weight * err[:, -1].mean()
+            return err.mean() + config.next_weight * err[:, -config.horizon :].mean()
 
         runs.append(optimise(net, config, config.tdnn_beta1, config.tdnn_steps, loss_of))
         members.append(net)

@@ -12,7 +12,7 @@ import numpy as np
 from stagegym.envs.experts import expert_args
 from stagegym.envs.nextage.cloth import SHEET_Z
 from stagegym.envs.nextage.robot import CAMERAS, HOME, NextageEnv
-from stagegym.envs.nextage.teleop import END, LEVELS, MANUAL, Teleop
+from stagegym.envs.nextage.teleop import END, HOVER, LEVELS, MANUAL, Teleop
 from stagegym.spec import Stage, TaskSpec
 
 FOLD_REACH = 0.2  #: a corner laid within this fraction of the cloth's diagonal of the opposite corner is folded
@@ -167,11 +167,24 @@ class FoldOperator:
     mm off), fingers closing across the diagonal; manual: carries the corner over the cloth to the opposite
     corner with an uneven hand (speed drawn per episode, a wobble, short pauses) and lays it down; END:
     releases and returns home. :attr:`level` is the level of the last action (``LEVELS[level]``).
+
+    ``retry`` (0 by default: the plain operator): the share of episodes whose first grasp point is misjudged,
+    3.5-5 cm out beyond the corner, off the cloth; after the lift the operator sees the cloth did not come up,
+    opens the hand and grasps again at the corner (a demonstrated recovery from a missed grasp).
+    ``relay`` (0 by default): the share of episodes where the corner is laid short, 55-80 % of the way, and let
+    go; the operator then grasps it again where it lies and carries it the rest of the way (a demonstrated
+    recovery from a fold that does not reach). :attr:`mistake_span` is ``(first, end)``, the steps (0-based
+    action indices) of the demonstrated mistake, what a learner should not imitate (the approach to the
+    misjudged point; the short carry, lay and release), or None.
     """
 
     MISTAKES = MISTAKES
 
-    def __init__(self, env: ClothFoldEnv, noise: float = 0.0, mistake: str | None = None, seed: int | None = None) -> None:
+    def __init__(self, env: ClothFoldEnv, noise: float = 0.0, mistake: str | None = None, seed: int | None = None, retry: float = 0.0,
+                 relay: float = 0.0) -> None:  # fmt: skip
+        for name, share in (("retry", retry), ("relay", relay)):
+            if not 0.0 <= float(share) <= 1.0:
+                raise ValueError(f"FoldOperator: {name} is a share of episodes, in [0, 1]; got {share}.")
         self.noise, self.rng = expert_args(env, noise, mistake, self.MISTAKES, seed)
         self.env, self.mistake = env, mistake
         rng = self.rng
@@ -198,6 +211,16 @@ class FoldOperator:
         self.phase = "grab"
         self.level = 0
         self._steps = 0
+        self.retries = 0  #: missed grasps recovered from
+        self.aim = self.point  # where the grasp is aimed now (the misjudged point first, with retry)
+        # drawn only with retry > 0, so the plain operator's random stream is unchanged
+        if retry > 0 and mistake is None and rng.random() < retry:
+            self.aim = c[:2] - inward * rng.uniform(0.035, 0.05)
+        self.short = None  #: the share of the way a relayed corner is first laid at
+        if relay > 0 and mistake is None and rng.random() < relay:
+            self.short = float(rng.uniform(0.55, 0.8))
+        self.mistake_span: tuple[int, int] | None = (0, 0) if self.aim is not self.point else None
+        self._lifted = 0
 
     def reset(self) -> None:
         """Policies are reset after every env reset; an operator is made per episode (``env.expert()``)."""
@@ -208,6 +231,8 @@ class FoldOperator:
         if self.mistake == "short":
             start = self.point
             goal = start + (goal - start) * 0.5
+        elif self.short is not None:
+            goal = self.point + (goal - self.point) * self.short
         return goal
 
     def act(self, obs: Any = None) -> np.ndarray:
@@ -215,9 +240,16 @@ class FoldOperator:
         t, env = self.teleop, self.env
         self._steps += 1
         if self.phase == "grab":
-            action, done = t.auto(self.point, self.hand, self.yaw)
-            if done:
+            action, done = t.auto(self.aim, self.hand, self.yaw)
+            if done and self.aim is not self.point and not env.holding(self.hand):
+                # the cloth did not come up: open, and grasp again at the corner
+                t.closed[self.hand] = False
+                self.aim, self.retries = self.point, self.retries + 1
+                self.mistake_span = (0, self._steps)
+            elif done:
                 self.phase, self._wait = "carry", self.pause
+                if self.short is not None and self.mistake_span is None:
+                    self.mistake_span = (self._steps, self._steps)  # the short carry starts; its end set at the re-grasp
         elif self.phase == "carry":
             if self._wait > 0:  # the operator takes over the mouse
                 self._wait -= 1
@@ -242,7 +274,19 @@ class FoldOperator:
             err = goal - t.setpoint
             action = t.manual(err * min(1.0, 0.015 / max(float(np.linalg.norm(err)), 1e-9)))
             if np.linalg.norm(env.tcp(t.hand) - goal) < 0.012 or err[2] > -0.002:
-                self.phase, self._wait = ("stay" if self.mistake == "stay" else "end"), 3
+                self.phase, self._wait = ("stay" if self.mistake == "stay" else "release" if self.short is not None else "end"), 3
+        elif self.phase == "release":  # a relayed corner laid short: let go and lift clear at the manual level
+            self._lifted += 1
+            up = np.array([0.0, 0.0, 0.02 if self._lifted > 3 else 0.0])
+            action = t.manual(up, close=False)
+            if t.setpoint[2] >= SHEET_Z + HOVER - 0.01:
+                # grasp the corner again where it lies, from the same side, and carry it the rest of the way
+                c = env.cloth.corner_positions()
+                inward = c[self.opposite, :2] - c[self.corner, :2]
+                inward /= max(float(np.linalg.norm(inward)), 1e-9)
+                self.point = self.aim = c[self.corner, :2] + inward * self.rng.uniform(0.006, 0.014)
+                self.short, self.phase, self.retries = None, "grab", self.retries + 1
+                self.mistake_span = (self.mistake_span[0], self._steps)
         elif self.phase == "stay":  # lets go, and rests there
             action = t.manual(np.zeros(3), close=False)
         else:
