@@ -6,10 +6,12 @@ ratio to a figure of the same run, with the core count and the ``uptime`` load a
 
 * ``one``: one ``gym.make`` env (state obs), the reference of the ratios ``vs_one``;
 * ``batched N``: ``gym.make_vec(id, num_envs=N, vectorization_mode="vector_entry_point")`` (one process,
-  physics on ``mujoco.batch`` shards, one per core), N = 2, 4, 8, 16;
+  the physics of all N in one ``mujoco.batch`` on one MuJoCo thread per core; pixel frames rendered by one
+  worker process per core), N = 2, 4, 8, 16;
 * ``async N``: Gymnasium's ``AsyncVectorEnv`` (one subprocess per env), ``subproc N``: SB3's
   ``SubprocVecEnv``; the batched figure divided by theirs is ``batched_vs_peer`` (goal >= 2);
-* ``pixels``: one ``obs_mode="pixels"`` 64x64 env against the batched pixel env (goal >= 1.5);
+* ``pixels``: one ``obs_mode="pixels"`` 64x64 env against the batched pixel env (goal >= 1.5), and
+  Gymnasium's ``AsyncVectorEnv`` of pixel envs beside it;
 * ``cpu model``: CPU time per env step of the batched env's calling thread and of its other threads
   against one env's; on free cores a step takes about the larger of the two, so ``one env / larger`` is
   an *estimate* of the batched ratio there, robust to neighbours (labelled as such, not a goal figure);
@@ -20,7 +22,7 @@ Each figure is the best of ``--rounds`` runs (default 2). The goals (issue 13) a
 cores) the scaling figures say more about the neighbours than about the code; every row carries the load.
 Nothing here asserts a time.
 
-Run: ``.venv/bin/python benchmarks/vec_speed.py`` (about 3-4 minutes on 2 cores); writes
+Run: ``.venv/bin/python benchmarks/vec_speed.py [--parts state,pixels,cem]`` (about 3 minutes on 2 cores); writes
 ``benchmarks/vec_speed.csv`` and ``benchmarks/vec_speed.md``.
 """
 
@@ -160,8 +162,12 @@ def main() -> None:
     ap.add_argument("--n", default="2,4,8,16", help="numbers of envs")
     ap.add_argument("--plans", type=int, default=4, help="CEM planning steps per figure")
     ap.add_argument("--rounds", type=int, default=2, help="runs per figure; the best is kept")
+    ap.add_argument("--parts", default="state,pixels,cem", help="what to measure: any of state, pixels, cem")
     ap.add_argument("--out", type=Path, default=HERE / "vec_speed.csv")
     args = ap.parse_args()
+    parts = set(args.parts.split(","))
+    if not parts <= {"state", "pixels", "cem"}:
+        raise SystemExit(f"--parts takes state, pixels and cem; got {args.parts!r}")
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import SubprocVecEnv
 
@@ -187,9 +193,11 @@ def main() -> None:
         rate = max(fn() for _ in range(args.rounds))
         return rate, time.perf_counter() - t
 
-    one, s = timed(lambda: time_single(env_id, args.steps))
-    record("one env", 1, one, 1.0, "one env", None, s)
-    for n in [int(x) for x in args.n.split(",")]:
+    ns = [int(x) for x in args.n.split(",")]
+    for n in ns if "state" in parts else []:
+        if n == ns[0]:
+            one, s = timed(lambda: time_single(env_id, args.steps))
+            record("one env", 1, one, 1.0, "one env", None, s)
         # the one-env reference again right before each N: the ratios pair neighbouring measurements,
         # so slow changes of the machine's other work cancel
         one, s = timed(lambda: time_single(env_id, args.steps))
@@ -202,26 +210,30 @@ def main() -> None:
         sub, s = timed(lambda: time_vector(lambda: make_vec_env(f"stagegym:{env_id}", n_envs=n, vec_env_cls=SubprocVecEnv), n, args.steps, sb3=True))
         record("sb3 subproc", n, sub, sub / one, "one env", None, s)
         record("batched / subproc", n, batched, batched / sub, "sb3 subproc, same n", 2.0, 0.0)
-    for n in [int(x) for x in args.n.split(",")]:
+    for n in ns if "state" in parts else []:
         t0 = time.perf_counter()
         single, main, rest = cpu_split(env_id, n, args.steps)
         est = single / max(main, rest)
         record(f"cpu model: main {main:.0f} / other threads {rest:.0f} / one env {single:.0f} us", n, 1e6 / max(main, rest), est,
                "one env; an estimate for free cores from CPU time, not a measurement", None, time.perf_counter() - t0)  # fmt: skip
-    one_again, s = timed(lambda: time_single(env_id, args.steps))
-    record("one env (again)", 1, one_again, one_again / one, "one env, first", None, s)
+    if "state" in parts:
+        one_again, s = timed(lambda: time_single(env_id, args.steps))
+        record("one env (again)", 1, one_again, one_again / one, "one env, first", None, s)
 
     pix = {"obs_mode": "pixels", "width": 64, "height": 64}
-    for n in (2, 4, 8):
+    for n in (2, 4, 8) if "pixels" in parts else ():
         one_pix, s = timed(lambda: time_single(env_id, args.pixel_steps, **pix))
         record("one pixel env 64x64", n, one_pix, 1.0, "one pixel env", None, s)
         bp, s = timed(lambda: time_vector(lambda: gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point", **pix), n, args.pixel_steps))
         record("batched pixels 64x64", n, bp, bp / one_pix, "one pixel env, measured just before", 1.5, s)
+        ap_, s = timed(lambda: time_vector(lambda: gym.make_vec(env_id, num_envs=n, vectorization_mode="async", **pix), n, args.pixel_steps))
+        record("gymnasium async pixels 64x64", n, ap_, ap_ / one_pix, "one pixel env", None, s)
 
-    c1, s = timed(lambda: time_cem(env_id, 1, args.plans))
-    record("cem-sim 1 thread", 1, c1, 1.0, "cem-sim 1 thread", None, s)
-    c2, s = timed(lambda: time_cem(env_id, 2, args.plans))
-    record("cem-sim 2 threads", 2, c2, c2 / c1, "cem-sim 1 thread", 1.7, s)
+    if "cem" in parts:
+        c1, s = timed(lambda: time_cem(env_id, 1, args.plans))
+        record("cem-sim 1 thread", 1, c1, 1.0, "cem-sim 1 thread", None, s)
+        c2, s = timed(lambda: time_cem(env_id, 2, args.plans))
+        record("cem-sim 2 threads", 2, c2, c2 / c1, "cem-sim 1 thread", 1.7, s)
 
     with args.out.open("w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=COLUMNS)
@@ -240,7 +252,8 @@ def main() -> None:
     ]
     for r in rows:
         lines.append(f"| {r['what']} | {r['n']} | {r['steps_per_s']:.0f} | {r['ratio']} | {r['ratio_of']} | {r['goal']} | {r['meets_goal']} | {r['cpu_count']} | {r['loadavg_1min']} |")
-    lines += ["", "Scaling (total env steps/s, ratios in brackets):", ""] + scaling_table(rows, cores)
+    if "state" in parts:
+        lines += ["", "Scaling (total env steps/s, ratios in brackets):", ""] + scaling_table(rows, cores)
     md.write_text("\n".join(lines) + "\n")
     print(f"wrote {args.out} and {md}")
 

@@ -107,6 +107,10 @@ class StageEnv(gym.Env, EzPickle, ABC):
     #: family that overrides ``_simulate``) instead of MuJoCo's batched rollout: set by families whose
     #: model is edited while an episode runs
     own_physics: ClassVar[bool] = False
+    #: whether the camera images are a function of the physics state row alone (the family never edits its
+    #: MjModel while it runs): then the batched vector env renders them in worker processes
+    #: (``stagegym.envs.render_pool``); a family that edits its model at run time leaves this False
+    render_from_state: ClassVar[bool] = False
 
     def __init__(
         self,

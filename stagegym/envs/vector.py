@@ -35,6 +35,7 @@ from gymnasium.vector.utils import batch_space, create_empty_array
 from stagegym.envs.base import StageEnv, env_reward
 from stagegym.envs.batched_sim import Shards
 from stagegym.sim.batched import PhysicsShard
+from stagegym.envs.render_pool import RenderPool
 
 
 #: the info keys every StageEnv reports (kept as arrays; a task's further keys go through ``_add_info``)
@@ -133,12 +134,20 @@ class StageVectorEnv(VectorEnv):
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.frame_skip = first.frame_skip
 
-        # state observations: fused (Python here, the physics of all envs in one call on MuJoCo's threads);
-        # pixels: each shard on its own thread, rendering included (see Shards)
-        sh = Shards.build(self.envs, num_threads, fused=first.obs_mode == "state")
+        # state observations, and pixels of a family whose frames follow from the state row: fused (Python
+        # here, the physics of all envs in one call on MuJoCo's threads), the frames rendered by one worker
+        # process per thread (RenderPool); other pixel envs: each shard on its own thread, rendering included
+        pixels = first.obs_mode != "state"
+        sh = Shards.build(self.envs, num_threads, fused=not pixels or env_class.render_from_state)
         self._sh = sh
         self._slices, self._shards, self._hooks = sh.slices, sh.physics, sh.hooks
         self.num_threads = sh.threads
+        self._render: RenderPool | None = None
+        if pixels and sh.fused and sh.threads > 1:
+            space = self.single_observation_space
+            frames = {k: (space[k].shape, space[k].dtype) for k in ("pixels", "depth") if k in space.spaces} if isinstance(space, gym.spaces.Dict) else {"pixels": (space.shape, space.dtype)}
+            nstate = sh.physics[0].state.shape[1]
+            self._render = RenderPool(env_class, env_kwargs, frames, self.num_envs, nstate, sh.threads)
 
         n, stages = self.num_envs, self.task.num_stages
         self._obs = create_empty_array(self.single_observation_space, n=n, fn=np.zeros)
@@ -234,7 +243,16 @@ class StageVectorEnv(VectorEnv):
         try:
             sh.each(shard)
         finally:
-            sh.close()
+            try:
+                if getattr(self, "_render", None) is not None:
+                    self._render.close()
+            finally:
+                sh.close()
+
+    @property
+    def render_processes_alive(self) -> int:
+        """Render worker processes still running (pixel envs rendered from the state; 0 after ``close()``)."""
+        return 0 if self._render is None else self._render.processes_alive
 
     @property
     def threads_alive(self) -> int:
@@ -304,19 +322,35 @@ class StageVectorEnv(VectorEnv):
             if self._state_in_obs:
                 state_rows = np.empty((len(ids), self.single_state_dim), dtype=np.float32)
                 hooks.state_obs(ids, state_rows)
+            frames = self._render_frames(k, ids) if self._render is not None else {}
             for row, (j, (completed, unstable)) in enumerate(zip(ids.tolist(), tracked)):
                 i = s.start + j
-                self._finish_one(i, envs[j], completed, unstable, float(self._previous[i]), None if state_rows is None else state_rows[row])
+                state = None if state_rows is None else state_rows[row]
+                self._finish_one(i, envs[j], completed, unstable, float(self._previous[i]), state, frames.get(j))
         for j in np.flatnonzero(resets[s]).tolist():
             self._reset_one(k, s.start + j, None)
 
-    def _finish_one(self, i: int, env: StageEnv, completed: int, unstable: bool, previous: float, state: np.ndarray | None) -> None:
-        """The rest of :meth:`StageEnv.step` and of Gymnasium's ``TimeLimit`` for env ``i``."""
+    def _render_frames(self, k: int, ids: np.ndarray) -> dict[int, dict[str, np.ndarray]]:
+        """The camera frames of shard ``k``'s envs ``ids`` (local ids), rendered by the render workers from
+        their state rows (shared memory); every frame is what the env itself renders (see RenderPool)."""
+        pool, s, phys = self._render, self._slices[k], self._shards[k]
+        local = ids.tolist()
+        gids = [s.start + j for j in local]
+        pool.states[gids] = phys.state[local]
+        pool.start(gids)
+        pool.wait()
+        return {j: {key: arr[i].copy() for key, arr in pool.images.items()} for j, i in zip(local, gids)}
+
+    def _finish_one(
+        self, i: int, env: StageEnv, completed: int, unstable: bool, previous: float, state: np.ndarray | None, frame: dict[str, np.ndarray] | None = None
+    ) -> None:
+        """The rest of :meth:`StageEnv.step` and of Gymnasium's ``TimeLimit`` for env ``i`` (``frame``: its
+        camera images when already rendered)."""
         terminated = bool(env._stages_done.all())
         if terminated or unstable:
             env._needs_reset = True
         reward = env_reward(env.reward_type, completed, previous, env._potential)
-        obs = self._env_obs(env, state)
+        obs = self._env_obs(env, state, frame)
         if unstable or not env._obs_finite(obs):
             unstable, env._needs_reset = True, True
             obs = env._safe_obs(obs)
@@ -333,13 +367,16 @@ class StageVectorEnv(VectorEnv):
         self._truncated[i] = truncated
 
     @staticmethod
-    def _env_obs(env: StageEnv, state: np.ndarray | None) -> Any:
-        """The env's observation, with the state part (if any) from the batched hooks."""
+    def _env_obs(env: StageEnv, state: np.ndarray | None, frame: dict[str, np.ndarray] | None = None) -> Any:
+        """The env's observation, with the state part (if any) from the batched hooks and the camera part
+        from ``frame`` (rendered here if None)."""
         if env.obs_mode == "state":
             return state
         if env.obs_mode == "pixels":
-            return env._get_obs()
-        obs = env._image_obs()
+            if frame is None:
+                return env._get_obs()
+            return frame if env.depth else frame["pixels"]
+        obs = env._image_obs() if frame is None else dict(frame)
         obs["state"] = state
         return obs
 

@@ -147,13 +147,55 @@ def test_exact_pixels_and_state_through_resets():
 
 
 def test_exact_pixels_only_with_depth():
-    batched, ref = make_pair("stagegym/Tetris-v0", 2, obs_mode="pixels", depth=True, width=24, height=24, max_episode_steps=15)
+    # 3 envs on 2 render processes (groups of 2 and 1), depth frames too
+    batched, ref = make_pair("stagegym/Tetris-v0", 3, obs_mode="pixels", depth=True, width=24, height=24, max_episode_steps=15, num_threads=2)
     try:
+        assert batched.unwrapped.render_processes_alive == 2
         rng = np.random.default_rng(3)
-        run_side_by_side(batched, ref, lambda t, obs: rng.uniform(-1, 1, (2, 5)).astype(np.float32), 33, seed=0)
+        run_side_by_side(batched, ref, lambda t, obs: rng.uniform(-1, 1, (3, 5)).astype(np.float32), 33, seed=0)
     finally:
         batched.close()
         ref.close()
+
+
+def test_render_pool_renders_the_state_rows_it_is_given_and_frees_its_memory():
+    from multiprocessing import shared_memory
+
+    from stagegym.envs.render_pool import RenderPool
+    from stagegym.sim.state import get_physics_state
+
+    env = PushBallEnv(obs_mode="pixels", width=16, height=16)
+    frames = {"pixels": (env.observation_space.shape, env.observation_space.dtype)}
+    pool = RenderPool(PushBallEnv, {"obs_mode": "pixels", "width": 16, "height": 16}, frames, 3, len(get_physics_state(env.model, env.data)), 2)
+    try:
+        expected = []
+        for i, seed in enumerate((0, 1, 2)):
+            env.reset(seed=seed)
+            for _ in range(3 * i):
+                env.step(np.array([1.0, 0.0, -1.0, 0.0, 1.0], np.float32))
+            pool.states[i] = get_physics_state(env.model, env.data)
+            expected.append(env._image_obs()["pixels"])
+        pool.start([2, 0])  # any subset, in any order
+        pool.wait()
+        np.testing.assert_array_equal(pool.images["pixels"][2], expected[2])
+        np.testing.assert_array_equal(pool.images["pixels"][0], expected[0])
+        assert not np.array_equal(expected[0], expected[2])
+        name = pool._shm.name
+    finally:
+        pool.close()
+        env.close()
+    assert pool.processes_alive == 0
+    with pytest.raises(FileNotFoundError):
+        shared_memory.SharedMemory(name=name)
+    with pytest.raises(RuntimeError, match="closed"):
+        pool.start([0])
+
+
+def test_a_render_worker_that_cannot_start_says_why():
+    from stagegym.envs.render_pool import RenderPool
+
+    with pytest.raises(RuntimeError, match="failed to start(.|\n)*no_such_option"):
+        RenderPool(PushBallEnv, {"obs_mode": "pixels", "no_such_option": 1}, {"pixels": ((8, 8, 3), np.uint8)}, 1, 10, 1)
 
 
 def test_same_step_autoreset_matches_sync_vector_env():
@@ -345,10 +387,10 @@ def test_close_frees_the_threads(obs_mode):
     assert inner.num_threads == 3
     if obs_mode == "state":  # one batch on 3 MuJoCo threads, the caller being one: no Python thread
         assert inner.threads_alive == 0 and os_threads() == before_os + 2
-    else:  # 3 shards, the caller running shard 0: 2 Python threads (the GL contexts may add their own)
-        assert inner.threads_alive == 2 and os_threads() >= before_os + 2
+    else:  # the same batch, the frames rendered by one worker process per thread
+        assert inner.threads_alive == 0 and inner.render_processes_alive == 3
     venv.close()
-    assert inner.threads_alive == 0 and inner.closed
+    assert inner.threads_alive == 0 and inner.render_processes_alive == 0 and inner.closed
     assert threading.active_count() <= before
     if obs_mode == "state":
         assert os_threads() == before_os
