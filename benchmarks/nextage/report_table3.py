@@ -116,7 +116,10 @@ def write_report(records: list[dict], out: Path, data_dir: Path) -> None:
         fit = data_dir / f"teleop_{tag}.fit.json"
         fitted = json.loads(fit.read_text()) if fit.exists() else {}
         lines += ["", f"## Online generation, {mode} (P = 0)", ""]
-        if fitted:
+        if fitted.get("dcae_from"):  # teleop_select.py: a TDNN refitted on another model's DCAE
+            lines.append(f"TDNN fitted in {fitted['fit_seconds']:.0f} s (final loss {fitted['tdnn_loss']:.4f}) on the DCAE of `{fitted['dcae_from']}` "
+                         "(`teleop_select.py`, chosen on the selection seeds; see the end).")  # fmt: skip
+        elif fitted:
             lines.append(f"Model fitted in {fitted['fit_seconds']:.0f} s (final DCAE loss {fitted['dcae_loss']:.4f}, TDNN loss {fitted['tdnn_loss']:.4f}).")
         steps = [r["steps"] for r in records if r["who"] == "teleop" and variant_of(r) == mode and r["success"]]
         if steps:
@@ -133,4 +136,24 @@ def write_report(records: list[dict], out: Path, data_dir: Path) -> None:
             lines += ["", "### The reward's held-out quality (imitation + potential-based progress)", "", quality.read_text().replace("### ", "#### ")]
     if any(r["who"] == "operator" for r in records):
         lines += ["", "## The scripted operator on the same test seeds (ceiling)", "", *table3(records, "operator", "operator", paper=False)]
+    lines += selection(out.parent / "teleop_selection.jsonl")
     out.with_suffix(".md").write_text("\n".join(lines) + "\n")
+
+
+def selection(path: Path) -> list[str]:
+    """The model-selection table from ``teleop_selection.jsonl`` (seeds 50000+, apart from the test seeds):
+    grabbed + folded per variant, trained and untrained cloths, in the order the variants were measured."""
+    if not path.exists():
+        return []
+    rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    order: dict[str, dict[str, list[bool]]] = {}
+    for r in rows:
+        cell = order.setdefault(r["variant"], {"trained": [], "untrained": []})
+        cell["trained" if r["cloth"] in "ABC" else "untrained"].append(bool(r["grabbed"] and r["folded"]))
+    out = ["", "## Model selection (seeds 50000+, `teleop_selection.jsonl`)", "",
+           "Online generation alone (P = 0), 6 trials per cloth type; grabbed + folded of each cell.", "",
+           "| variant | trained (A-C) | untrained (D-F) | total |", "|---|---|---|---|"]  # fmt: skip
+    for name, cell in order.items():
+        t, u = cell["trained"], cell["untrained"]
+        out.append(f"| {name} | {sum(t)}/{len(t)} | {sum(u)}/{len(u)} | {sum(t) + sum(u)}/{len(t) + len(u)} |")
+    return out

@@ -41,6 +41,7 @@ def main() -> None:
     ap.add_argument("--test-seed", type=int, default=50_000)
     ap.add_argument("--trials", type=int, default=6)
     ap.add_argument("--label", default=None)
+    ap.add_argument("--full-fit", action="store_true", help="fit the DCAE too (seed and settings of the config), instead of keeping the base's")
     ap.add_argument("--data-dir", default="runs/teleop_table3")
     ap.add_argument("--out", default=str(HERE / "teleop_selection.jsonl"))
     args = ap.parse_args()
@@ -63,7 +64,7 @@ def main() -> None:
     config = dataclasses.replace(base.config, **pairs)
     config.validate()
     sets = sorted(args.set) + ([f"seed={args.seed}"] if args.seed is not None else []) + ([f"retry={args.retry:g}"] if args.retry > 0 else [])
-    sets += ([f"relay={args.relay:g}"] if args.relay > 0 else []) + (["mask"] if args.mask else [])
+    sets += ([f"relay={args.relay:g}"] if args.relay > 0 else []) + (["mask"] if args.mask else []) + (["full-fit"] if args.full_fit else [])
     demos = Path(args.demos)
     row_weights = None
     if args.retry > 0 or args.relay > 0:
@@ -104,20 +105,30 @@ def main() -> None:
             print(f"masked {int((row_weights == 0).sum())} of {len(row_weights)} rows as demonstrated mistakes", flush=True)
     stem = f"teleop_{args.tag}" + "".join("_" + p.replace("=", "-") for p in sets)
     path = Path(args.data_dir) / f"{stem}.zip"
-    label = args.label or (f"{args.episodes} demos, noise {args.noise:g}, " + ", ".join(sets) + " (TDNN refitted on the chosen model's DCAE)")
+    label = args.label or (f"{args.episodes} demos, noise {args.noise:g}, " + ", ".join(sets) + ("" if args.full_fit else " (TDNN refitted on the chosen model's DCAE)"))
     fit_json = path.with_suffix(".fit.json")
-    if path.exists():
+    decoding = {"binary_grip"}  # settings of online generation only: the base's networks are kept, nothing is fitted
+    if pairs and set(pairs) <= decoding and not (args.retry or args.relay or args.mask) and args.demos == ap.get_default("demos"):
+        model = TeleopModel.load(args.base)
+        model.config = config
+        fit = {"decoding_of": str(args.base)}
+        label = args.label or (f"{args.episodes} demos, noise {args.noise:g}, " + ", ".join(sets) + " (the chosen model's networks, not refitted)")
+        if not path.exists():
+            model.save(path)
+    elif path.exists():
         model = TeleopModel.load(path)
         fit = json.loads(fit_json.read_text()) if fit_json.exists() else {}
     else:
         t0 = time.perf_counter()
-        model = TeleopModel(config).fit(load(demos), dcae_from=base, row_weights=row_weights)
+        model = TeleopModel(config).fit(load(demos), dcae_from=None if args.full_fit else base, row_weights=row_weights)
         seconds = time.perf_counter() - t0
         model.save(path)
         # fit_seconds, dcae_loss, tdnn_loss: what teleop_table3.py's report reads; the DCAE is the base's (not refitted,
         # and a loaded model keeps no training losses: its loss is NaN here)
         dcae_loss = model.losses["dcae"][-1] if model.losses["dcae"] else float("nan")
-        fit = {"fit_seconds": seconds, "tdnn_fit_seconds": seconds, "dcae_loss": dcae_loss, "tdnn_loss": model.losses["tdnn"][-1], "dcae_from": str(args.base)}
+        fit = {"fit_seconds": seconds, "dcae_loss": dcae_loss, "tdnn_loss": model.losses["tdnn"][-1]}
+        if not args.full_fit:
+            fit.update(tdnn_fit_seconds=seconds, dcae_from=str(args.base))
         fit_json.write_text(json.dumps(fit))
         print(f"fitted {path} in {seconds:.0f} s, final TDNN loss {fit['tdnn_loss']:.4f}", flush=True)
     out = Path(args.out)

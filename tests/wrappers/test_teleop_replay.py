@@ -255,6 +255,26 @@ def test_command_action_reaches_the_commanded_joints(model):
     action = command_action(env, cmd)
     np.testing.assert_allclose(action[:12], 0.05 / 0.12, rtol=1e-5)
     np.testing.assert_allclose(action[12:], [1.0, -1.0], atol=1e-6)  # closed, open
+    half = np.concatenate([base.arm_targets(), [0.019, 0.026]])  # partly closed, partly open
+    np.testing.assert_allclose(command_action(env, half)[12:], [1 - 2 * 0.019 / 0.045, 1 - 2 * 0.026 / 0.045], rtol=1e-5)
+    np.testing.assert_array_equal(command_action(env, half, binary_grip=True)[12:], [1.0, -1.0])  # below half open: closed
+    env.close()
+
+
+def test_binary_grip_reaches_the_policy_and_survives_a_save(model, ds, tmp_path):
+    import dataclasses
+
+    assert TeleopConfig().binary_grip is False
+    m = TeleopModel(dataclasses.replace(model.config, binary_grip=True))
+    m.__dict__.update({k: v for k, v in model.__dict__.items() if k != "config"})
+    env = make_env()
+    obs, _ = env.reset(seed=3)
+    plain, binary = TeleopPolicy(env, model), TeleopPolicy(env, m)
+    a, b = plain(obs), binary(obs)
+    np.testing.assert_array_equal(a[:12], b[:12])  # the same networks, the same arm command
+    assert set(np.unique(b[12:])) <= {-1.0, 1.0}
+    m.save(tmp_path / "b.zip")
+    assert TeleopModel.load(tmp_path / "b.zip").config.binary_grip is True
     env.close()
 
 

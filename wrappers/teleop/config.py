@@ -48,6 +48,9 @@ class TeleopConfig:
             copies of the newest observed one, the TDNN reconstructs them as the next ``horizon`` steps and the
             first of them is executed (1: the paper's next step only). The window keeps ``window`` rows in all,
             so ``window - horizon`` of them are observed rows (15 of 16 with ``horizon`` 1).
+        binary_grip: execute each hand's predicted opening as fully closed (below half open) or fully open, as the
+            operator commands a hand, instead of as a finger position target (a prediction between the two,
+            e.g. 19 mm while carrying, holds the cloth loosely); a decoding of the prediction, not trained.
         ensemble: TDNNs fitted from different initialisations and mini-batch draws on the same windows, their
             reconstructions averaged (1: the paper's single network). Closed-loop generation compounds one
             network's idiosyncratic errors; an average of a few cancels part of them.
@@ -76,6 +79,7 @@ class TeleopConfig:
     colour_jitter: float = 0.5
     next_weight: float = 4.0
     horizon: int = 1
+    binary_grip: bool = False
     ensemble: int = 1
     w_imitation: float = 0.1
     w_progress: float = 1.0

@@ -31,13 +31,17 @@ def check_robot(env: gym.Env) -> None:
         raise TypeError(f"teleop-replay drives the Nextage Open envs (stagegym/ClothFold-v0); {type(base).__name__} has no motor_signals/action_for.")
 
 
-def command_action(env: gym.Env, command: np.ndarray) -> np.ndarray:
+def command_action(env: gym.Env, command: np.ndarray, binary_grip: bool = False) -> np.ndarray:
     """The env action that executes a motor command ``(14,)``: arm joint targets at the commanded angles,
-    each hand closed by how far its commanded opening is below fully open (+1 closed, -1 open)."""
+    each hand closed by how far its commanded opening is below fully open (+1 closed, -1 open); with
+    ``binary_grip`` (:attr:`TeleopConfig.binary_grip`) a hand whose commanded opening is below half open is
+    closed fully and any other opened fully, as the demonstrations' hand commands are."""
     from stagegym.envs.nextage.robot import OPEN
 
     command = np.asarray(command, dtype=np.float64)
     grip = 1.0 - 2.0 * command[12:MOTORS] / OPEN
+    if binary_grip:
+        grip = np.where(grip > 0.0, 1.0, -1.0)
     return env.unwrapped.action_for(command[:12], grip)
 
 
@@ -68,7 +72,7 @@ class TeleopReplay(LearnedReward):
         predicted = self.reward_state["predicted"][0]
         if not np.isfinite(predicted).all():
             return None
-        return command_action(self.env, self.model.motors(predicted[None])[0])
+        return command_action(self.env, self.model.motors(predicted[None])[0], self.model.config.binary_grip)
 
     def step(self, action):
         outside = np.asarray(action, dtype=np.float32)
@@ -97,7 +101,7 @@ class TeleopPolicy:
 
     def __call__(self, obs: Obs) -> np.ndarray:
         out, self.state = self.model.score(reward_observation(self.model, obs, self.env), self.state)
-        return command_action(self.env, out.extras["command"][0])
+        return command_action(self.env, out.extras["command"][0], self.model.config.binary_grip)
 
 
 def _need_path(model_path: str | Path | None) -> Path:
