@@ -226,7 +226,9 @@ def main() -> None:
         record("one pixel env 64x64", n, one_pix, 1.0, "one pixel env", None, s)
         bp, s = timed(lambda: time_vector(lambda: gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point", **pix), n, args.pixel_steps))
         record("batched pixels 64x64", n, bp, bp / one_pix, "one pixel env, measured just before", 1.5, s)
-        ap_, s = timed(lambda: time_vector(lambda: gym.make_vec(env_id, num_envs=n, vectorization_mode="async", **pix), n, args.pixel_steps))
+        # spawn: a forked child of a process that has rendered inherits its GL state and hangs (observed)
+        spawn = {"vector_kwargs": {"context": "spawn"}}
+        ap_, s = timed(lambda: time_vector(lambda: gym.make_vec(env_id, num_envs=n, vectorization_mode="async", **spawn, **pix), n, args.pixel_steps))
         record("gymnasium async pixels 64x64", n, ap_, ap_ / one_pix, "one pixel env", None, s)
 
     if "cem" in parts:
