@@ -156,4 +156,7 @@ def selection(path: Path) -> list[str]:
     for name, cell in order.items():
         t, u = cell["trained"], cell["untrained"]
         out.append(f"| {name} | {sum(t)}/{len(t)} | {sum(u)}/{len(u)} | {sum(t) + sum(u)}/{len(t) + len(u)} |")
+    notes = path.with_name("teleop_selection_notes.md")  # what the table says, written by hand, kept across regenerations
+    if notes.exists():
+        out += ["", notes.read_text().rstrip()]
     return out
