@@ -18,7 +18,9 @@ ratio to a figure of the same run, with the core count and the ``uptime`` load a
 * ``cem``: CEM-sim candidate steps/s (``CEMPlanner.plan`` on Push a Ball, default population 32) with
   ``CEMConfig.threads=2`` against ``threads=1`` (goal >= 1.7).
 
-Each figure is the best of ``--rounds`` runs (default 2). The goals (issue 13) assume 2 free cores: with other work on the machine (load average above ~1.5 on 2
+Each ratio is the median over ``--chunks`` (default 5) pairs of alternating chunks: the reference (one
+env, or CEM on 1 thread) and the test stay alive side by side and are timed in turn, so a drift of the
+machine's speed or a neighbour hits both alike; the rates shown are the medians of the chunks. The goals (issue 13) assume 2 free cores: with other work on the machine (load average above ~1.5 on 2
 cores) the scaling figures say more about the neighbours than about the code; every row carries the load.
 Nothing here asserts a time.
 
@@ -57,22 +59,6 @@ def actions_for(space: gym.Space, count: int, seed: int) -> np.ndarray:
     return rng.uniform(space.low, space.high, (count, *space.shape)).astype(space.dtype)
 
 
-def time_single(env_id: str, steps: int, **kwargs) -> float:
-    env = gym.make(env_id, **kwargs)
-    env.reset(seed=0)
-    acts = actions_for(env.action_space, steps + 20, 0)
-    for a in acts[:20]:  # warm-up (renderer creation, caches)
-        env.step(a)
-    t = time.perf_counter()
-    for a in acts[20:]:
-        _, _, term, trunc, _ = env.step(a)
-        if term or trunc:
-            env.reset()
-    rate = steps / (time.perf_counter() - t)
-    env.close()
-    return rate
-
-
 def cpu_split(env_id: str, n: int, steps: int) -> tuple[float, float, float]:
     """CPU microseconds per env step of one env, and of the batched env's calling thread and of its other
     threads; on free cores a step takes about the larger of the two batched figures."""
@@ -98,42 +84,95 @@ def cpu_split(env_id: str, n: int, steps: int) -> tuple[float, float, float]:
     return single, main, total - main
 
 
-def time_vector(make: Callable[[], object], n: int, steps: int, *, sb3: bool = False) -> float:
-    """Total env steps/s of a Gymnasium vector env (``sb3=False``) or an SB3 VecEnv, over ``steps`` env steps."""
-    venv = make()
-    space = venv.action_space
-    single = venv.single_action_space if not sb3 else space
-    rounds = max(steps // n, 10)
-    acts = actions_for(single, (rounds + 5) * n, 1).reshape(rounds + 5, n, *single.shape)
-    if sb3:
-        venv.seed(0)
-        venv.reset()
-    else:
-        venv.reset(seed=0)
-    for a in acts[:5]:
-        venv.step(a)
-    t = time.perf_counter()
-    for a in acts[5:]:
-        venv.step(a)  # both kinds reset finished envs themselves
-    rate = rounds * n / (time.perf_counter() - t)
-    venv.close()
-    return rate
+class Stepper:
+    """Something to time in chunks, kept alive between them: one env, a vector env or a CEM planner."""
+
+    def chunk(self, steps: int) -> float:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        raise NotImplementedError
 
 
-def time_cem(env_id: str, threads: int, plans: int) -> float:
-    from stagegym.baselines.planning import CEMConfig, CEMPlanner
+class OneEnv(Stepper):
+    def __init__(self, env_id: str, **kwargs) -> None:
+        self.env = gym.make(env_id, **kwargs)
+        self.env.reset(seed=0)
+        self.rng = np.random.default_rng(0)
+        self.chunk(20)  # warm-up (renderer creation, caches)
 
-    env = gym.make(env_id, reward_type="dense")
-    planner = CEMPlanner(env, CEMConfig(threads=threads))
-    obs, _ = env.reset(seed=0)
-    planner.plan(obs)  # warm-up: builds the twins (threads != 1)
-    steps, t = 0, time.perf_counter()
-    for _ in range(plans):
-        steps += planner.plan(obs).rollout_steps
-    rate = steps / (time.perf_counter() - t)
-    planner.close()
-    env.close()
-    return rate
+    def chunk(self, steps: int) -> float:
+        space = self.env.action_space
+        acts = self.rng.uniform(space.low, space.high, (steps, *space.shape)).astype(space.dtype)
+        t = time.perf_counter()
+        for a in acts:
+            _, _, term, trunc, _ = self.env.step(a)
+            if term or trunc:
+                self.env.reset()
+        return steps / (time.perf_counter() - t)
+
+    def close(self) -> None:
+        self.env.close()
+
+
+class Vector(Stepper):
+    def __init__(self, make: Callable[[], object], n: int, *, sb3: bool = False) -> None:
+        self.venv, self.n, self.sb3 = make(), n, sb3
+        self.single = self.venv.action_space if sb3 else self.venv.single_action_space
+        if sb3:
+            self.venv.seed(0)
+            self.venv.reset()
+        else:
+            self.venv.reset(seed=0)
+        self.rng = np.random.default_rng(1)
+        self.chunk(5 * n)
+
+    def chunk(self, steps: int) -> float:
+        rounds = max(steps // self.n, 5)
+        acts = self.rng.uniform(self.single.low, self.single.high, (rounds, self.n, *self.single.shape)).astype(self.single.dtype)
+        t = time.perf_counter()
+        for a in acts:
+            self.venv.step(a)  # both kinds reset finished envs themselves
+        return rounds * self.n / (time.perf_counter() - t)
+
+    def close(self) -> None:
+        self.venv.close()
+
+
+class Cem(Stepper):
+    def __init__(self, env_id: str, threads: int) -> None:
+        from stagegym.baselines.planning import CEMConfig, CEMPlanner
+
+        self.env = gym.make(env_id, reward_type="dense")
+        self.planner = CEMPlanner(self.env, CEMConfig(threads=threads))
+        self.obs, _ = self.env.reset(seed=0)
+        self.planner.plan(self.obs)  # warm-up: builds the twins (threads != 1)
+
+    def chunk(self, steps: int) -> float:
+        """``steps`` is a number of plans here."""
+        done, t = 0, time.perf_counter()
+        for _ in range(steps):
+            done += self.planner.plan(self.obs).rollout_steps
+        return done / (time.perf_counter() - t)
+
+    def close(self) -> None:
+        self.planner.close()
+        self.env.close()
+
+
+def paired(make_ref: Callable[[], Stepper], make_test: Callable[[], Stepper], steps: int, chunks: int) -> tuple[float, float, float]:
+    """Median rates of a reference and a test, and the median of their per-pair ratios: both alive side by
+    side, timed in ``chunks`` alternating chunks of ``steps`` each, so a drift in the machine's speed (or a
+    neighbour) hits both alike. (On this machine the raw physics of one control step once drifted from 241
+    to 340 us within two hours.)"""
+    ref, test = make_ref(), make_test()
+    try:
+        pairs = [(ref.chunk(steps), test.chunk(steps)) for _ in range(chunks)]
+    finally:
+        test.close()
+        ref.close()
+    r = np.array(pairs)
+    return float(np.median(r[:, 0])), float(np.median(r[:, 1])), float(np.median(r[:, 1] / r[:, 0]))
 
 
 def scaling_table(rows: list[dict], cores: int) -> list[str]:
@@ -157,11 +196,11 @@ def scaling_table(rows: list[dict], cores: int) -> list[str]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--env", default="stagegym/PushBall-v0")
-    ap.add_argument("--steps", type=int, default=2400, help="env steps per state figure")
-    ap.add_argument("--pixel-steps", type=int, default=400, help="env steps per pixel figure")
+    ap.add_argument("--steps", type=int, default=800, help="env steps per chunk of a state figure")
+    ap.add_argument("--pixel-steps", type=int, default=160, help="env steps per chunk of a pixel figure")
     ap.add_argument("--n", default="2,4,8,16", help="numbers of envs")
-    ap.add_argument("--plans", type=int, default=4, help="CEM planning steps per figure")
-    ap.add_argument("--rounds", type=int, default=2, help="runs per figure; the best is kept")
+    ap.add_argument("--plans", type=int, default=1, help="CEM planning steps per chunk")
+    ap.add_argument("--chunks", type=int, default=5, help="paired chunks per figure; the ratio is their median")
     ap.add_argument("--parts", default="state,pixels,cem", help="what to measure: any of state, pixels, cem")
     ap.add_argument("--out", type=Path, default=HERE / "vec_speed.csv")
     args = ap.parse_args()
@@ -187,28 +226,41 @@ def main() -> None:
         print(f"{what:>22} n={n:<3} {rate:9.1f} steps/s  ratio {row['ratio']!s:>6} ({of})  goal {row['goal']:>5}  "
               f"[{cores} cores, load {row['loadavg_1min']}]", flush=True)  # fmt: skip
 
-    def timed(fn: Callable[[], float]) -> tuple[float, float]:
-        """The best rate of ``--rounds`` runs (neighbours on a shared machine only ever slow a run down)."""
-        t = time.perf_counter()
-        rate = max(fn() for _ in range(args.rounds))
-        return rate, time.perf_counter() - t
+    # pixels and CEM first: the state section's subprocess peers (up to 16 processes) leave the machine
+    # loaded for a while after they close. Every ratio is the median of paired, alternating chunks.
+    K = args.chunks
+    paired_of = f"median of {K} paired chunks"
+    pix = {"obs_mode": "pixels", "width": 64, "height": 64}
+    # spawn: a forked child of a process that has rendered inherits its GL state and hangs (observed)
+    spawn = {"vector_kwargs": {"context": "spawn"}}
+    for n in (2, 4, 8) if "pixels" in parts else ():
+        t0 = time.perf_counter()
+        one_pix, bp, ratio = paired(lambda: OneEnv(env_id, **pix), lambda: Vector(lambda: gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point", **pix), n), args.pixel_steps, K)
+        record("one pixel env 64x64", n, one_pix, 1.0, "one pixel env", None, 0.0)
+        record("batched pixels 64x64", n, bp, ratio, f"one pixel env, {paired_of}", 1.5, time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        one_pix2, ap_, ratio = paired(lambda: OneEnv(env_id, **pix), lambda: Vector(lambda: gym.make_vec(env_id, num_envs=n, vectorization_mode="async", **spawn, **pix), n), args.pixel_steps, K)
+        record("gymnasium async pixels 64x64", n, ap_, ratio, f"one pixel env, {paired_of}", None, time.perf_counter() - t0)
+
+    if "cem" in parts:
+        t0 = time.perf_counter()
+        c1, c2, ratio = paired(lambda: Cem(env_id, 1), lambda: Cem(env_id, 2), args.plans, K)
+        record("cem-sim 1 thread", 1, c1, 1.0, "cem-sim 1 thread", None, 0.0)
+        record("cem-sim 2 threads", 2, c2, ratio, f"cem-sim 1 thread, {paired_of}", 1.7, time.perf_counter() - t0)
 
     ns = [int(x) for x in args.n.split(",")]
     for n in ns if "state" in parts else []:
-        if n == ns[0]:
-            one, s = timed(lambda: time_single(env_id, args.steps))
-            record("one env", 1, one, 1.0, "one env", None, s)
-        # the one-env reference again right before each N: the ratios pair neighbouring measurements,
-        # so slow changes of the machine's other work cancel
-        one, s = timed(lambda: time_single(env_id, args.steps))
-        record("one env (beside n)", n, one, 1.0, "one env", None, s)
-        batched, s = timed(lambda: time_vector(lambda: gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point"), n, args.steps))
-        record("batched", n, batched, batched / one, "one env, measured just before", 1.8, s)
-        asy, s = timed(lambda: time_vector(lambda: gym.make_vec(env_id, num_envs=n, vectorization_mode="async"), n, args.steps))
-        record("gymnasium async", n, asy, asy / one, "one env", None, s)
+        t0 = time.perf_counter()
+        one, batched, ratio = paired(lambda: OneEnv(env_id), lambda: Vector(lambda: gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point"), n), args.steps, K)
+        record("one env (beside n)", n, one, 1.0, "one env", None, 0.0)
+        record("batched", n, batched, ratio, f"one env, {paired_of}", 1.8, time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        _, asy, ratio = paired(lambda: OneEnv(env_id), lambda: Vector(lambda: gym.make_vec(env_id, num_envs=n, vectorization_mode="async"), n), args.steps, K)
+        record("gymnasium async", n, asy, ratio, f"one env, {paired_of}", None, time.perf_counter() - t0)
         record("batched / async", n, batched, batched / asy, "gymnasium async, same n", 2.0, 0.0)
-        sub, s = timed(lambda: time_vector(lambda: make_vec_env(f"stagegym:{env_id}", n_envs=n, vec_env_cls=SubprocVecEnv), n, args.steps, sb3=True))
-        record("sb3 subproc", n, sub, sub / one, "one env", None, s)
+        t0 = time.perf_counter()
+        _, sub, ratio = paired(lambda: OneEnv(env_id), lambda: Vector(lambda: make_vec_env(f"stagegym:{env_id}", n_envs=n, vec_env_cls=SubprocVecEnv), n, sb3=True), args.steps, K)
+        record("sb3 subproc", n, sub, ratio, f"one env, {paired_of}", None, time.perf_counter() - t0)
         record("batched / subproc", n, batched, batched / sub, "sb3 subproc, same n", 2.0, 0.0)
     for n in ns if "state" in parts else []:
         t0 = time.perf_counter()
@@ -216,26 +268,6 @@ def main() -> None:
         est = single / max(main, rest)
         record(f"cpu model: main {main:.0f} / other threads {rest:.0f} / one env {single:.0f} us", n, 1e6 / max(main, rest), est,
                "one env; an estimate for free cores from CPU time, not a measurement", None, time.perf_counter() - t0)  # fmt: skip
-    if "state" in parts:
-        one_again, s = timed(lambda: time_single(env_id, args.steps))
-        record("one env (again)", 1, one_again, one_again / one, "one env, first", None, s)
-
-    pix = {"obs_mode": "pixels", "width": 64, "height": 64}
-    for n in (2, 4, 8) if "pixels" in parts else ():
-        one_pix, s = timed(lambda: time_single(env_id, args.pixel_steps, **pix))
-        record("one pixel env 64x64", n, one_pix, 1.0, "one pixel env", None, s)
-        bp, s = timed(lambda: time_vector(lambda: gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point", **pix), n, args.pixel_steps))
-        record("batched pixels 64x64", n, bp, bp / one_pix, "one pixel env, measured just before", 1.5, s)
-        # spawn: a forked child of a process that has rendered inherits its GL state and hangs (observed)
-        spawn = {"vector_kwargs": {"context": "spawn"}}
-        ap_, s = timed(lambda: time_vector(lambda: gym.make_vec(env_id, num_envs=n, vectorization_mode="async", **spawn, **pix), n, args.pixel_steps))
-        record("gymnasium async pixels 64x64", n, ap_, ap_ / one_pix, "one pixel env", None, s)
-
-    if "cem" in parts:
-        c1, s = timed(lambda: time_cem(env_id, 1, args.plans))
-        record("cem-sim 1 thread", 1, c1, 1.0, "cem-sim 1 thread", None, s)
-        c2, s = timed(lambda: time_cem(env_id, 2, args.plans))
-        record("cem-sim 2 threads", 2, c2, c2 / c1, "cem-sim 1 thread", 1.7, s)
 
     with args.out.open("w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=COLUMNS)
@@ -246,7 +278,8 @@ def main() -> None:
     lines = [
         f"# Vector env throughput, {env_id} ({date}, {cores} cores, MuJoCo {mujoco.__version__})",
         "",
-        f"Best of {args.rounds} runs per figure. Load average (1 min) at the start {start_load}, highest during the run {busy}"
+        f"Each ratio is the median over {K} pairs of alternating chunks (reference and test alive side by side). "
+        f"Load average (1 min) at the start {start_load}, highest during the run {busy}"
         + (" — above 1.5 on 2 cores: other work shared the machine, the scaling figures are low bounds." if busy > 1.5 else "."),
         "",
         "| what | n | steps/s | ratio | of | goal | met | cores | load |",
