@@ -147,7 +147,11 @@ class StageVectorEnv(VectorEnv):
             space = self.single_observation_space
             frames = {k: (space[k].shape, space[k].dtype) for k in ("pixels", "depth") if k in space.spaces} if isinstance(space, gym.spaces.Dict) else {"pixels": (space.shape, space.dtype)}
             nstate = sh.physics[0].state.shape[1]
-            self._render = RenderPool(env_class, env_kwargs, frames, self.num_envs, nstate, sh.threads)
+            try:
+                self._render = RenderPool(env_class, env_kwargs, frames, self.num_envs, nstate, sh.threads)
+            except BaseException:  # leave no MuJoCo threads behind a vector env that failed to start
+                sh.close()
+                raise
 
         n, stages = self.num_envs, self.task.num_stages
         self._obs = create_empty_array(self.single_observation_space, n=n, fn=np.zeros)
