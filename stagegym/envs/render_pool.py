@@ -179,9 +179,15 @@ class RenderPool:
         ids = list(ids)
         bounds = np.linspace(0, len(ids), self.workers + 1).round().astype(int)
         self._busy = []
-        for conn, a, b in zip(self._conns, bounds[:-1], bounds[1:]):
+        for k, (conn, a, b) in enumerate(zip(self._conns, bounds[:-1], bounds[1:])):
             if b > a:
-                conn.send(ids[a:b])
+                try:
+                    conn.send(ids[a:b])
+                except (BrokenPipeError, ConnectionResetError) as exc:
+                    code = self._procs[k].poll()
+                    raise RuntimeError(
+                        f"render worker {k} has exited (exit code {code}); close this vector env and make a new one."
+                    ) from exc
                 self._busy.append(conn)
 
     def wait(self) -> None:
@@ -190,8 +196,8 @@ class RenderPool:
         for conn in self._busy:
             try:
                 status, detail = conn.recv()
-            except EOFError:
-                status, detail = "error", "the render worker exited"
+            except (EOFError, ConnectionResetError):
+                status, detail = "error", "the render worker exited; close this vector env and make a new one"
             if status != "ok":
                 errors.append(detail)
         self._busy = []

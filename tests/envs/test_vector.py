@@ -191,6 +191,21 @@ def test_render_pool_renders_the_state_rows_it_is_given_and_frees_its_memory():
         pool.start([0])
 
 
+def test_a_render_worker_that_dies_gives_a_clear_error():
+    from stagegym.envs.render_pool import RenderPool
+
+    pool = RenderPool(PushBallEnv, {"obs_mode": "pixels", "width": 16, "height": 16}, {"pixels": ((16, 16, 3), np.uint8)}, 2, 200, 2)
+    try:
+        pool._procs[1].kill()
+        pool._procs[1].wait()
+        with pytest.raises(RuntimeError, match="render worker 1 has exited|render worker exited"):
+            pool.start([0, 1])
+            pool.wait()
+    finally:
+        pool.close()
+    assert pool.processes_alive == 0
+
+
 def test_a_render_worker_that_cannot_start_says_why():
     from stagegym.envs.render_pool import RenderPool
 
