@@ -36,6 +36,7 @@ import datetime as _dt
 import os
 import time
 from collections.abc import Callable
+from typing import Protocol
 from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -84,17 +85,16 @@ def cpu_split(env_id: str, n: int, steps: int) -> tuple[float, float, float]:
     return single, main, total - main
 
 
-class Stepper:
+class Stepper(Protocol):
     """Something to time in chunks, kept alive between them: one env, a vector env or a CEM planner."""
 
     def chunk(self, steps: int) -> float:
-        raise NotImplementedError
+        """Run ``steps`` (env steps, or plans for CEM) and return the rate."""
 
-    def close(self) -> None:
-        raise NotImplementedError
+    def close(self) -> None: ...
 
 
-class OneEnv(Stepper):
+class OneEnv:
     def __init__(self, env_id: str, **kwargs) -> None:
         self.env = gym.make(env_id, **kwargs)
         self.env.reset(seed=0)
@@ -115,9 +115,9 @@ class OneEnv(Stepper):
         self.env.close()
 
 
-class Vector(Stepper):
+class Vector:
     def __init__(self, make: Callable[[], object], n: int, *, sb3: bool = False) -> None:
-        self.venv, self.n, self.sb3 = make(), n, sb3
+        self.venv, self.n = make(), n
         self.single = self.venv.action_space if sb3 else self.venv.single_action_space
         if sb3:
             self.venv.seed(0)
@@ -139,7 +139,7 @@ class Vector(Stepper):
         self.venv.close()
 
 
-class Cem(Stepper):
+class Cem:
     def __init__(self, env_id: str, threads: int) -> None:
         from stagegym.baselines.planning import CEMConfig, CEMPlanner
 
@@ -239,7 +239,7 @@ def main() -> None:
         record("one pixel env 64x64", n, one_pix, 1.0, "one pixel env", None, 0.0)
         record("batched pixels 64x64", n, bp, ratio, f"one pixel env, {paired_of}", 1.5, time.perf_counter() - t0)
         t0 = time.perf_counter()
-        one_pix2, ap_, ratio = paired(lambda: OneEnv(env_id, **pix), lambda: Vector(lambda: gym.make_vec(env_id, num_envs=n, vectorization_mode="async", **spawn, **pix), n), args.pixel_steps, K)
+        _, ap_, ratio = paired(lambda: OneEnv(env_id, **pix), lambda: Vector(lambda: gym.make_vec(env_id, num_envs=n, vectorization_mode="async", **spawn, **pix), n), args.pixel_steps, K)
         record("gymnasium async pixels 64x64", n, ap_, ratio, f"one pixel env, {paired_of}", None, time.perf_counter() - t0)
 
     if "cem" in parts:

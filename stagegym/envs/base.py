@@ -105,12 +105,11 @@ class StageEnv(gym.Env, EzPickle, ABC):
     max_depth: ClassVar[float] = 3.0
     #: the batched vector env steps each env of this class on its own model and data (as it does for a
     #: family that overrides ``_simulate``) instead of MuJoCo's batched rollout: set by families whose
-    #: model is edited while an episode runs
+    #: model is edited while an episode runs (physics or looks). A family that leaves it unset promises
+    #: that its physics and its camera frames follow from the state row alone, which the batched env
+    #: relies on twice: one ``mujoco.batch`` steps all its envs, and worker processes render their frames
+    #: from the state rows (``stagegym.envs.render_pool``)
     own_physics: ClassVar[bool] = False
-    #: whether the camera images are a function of the physics state row alone (the family never edits its
-    #: MjModel while it runs): then the batched vector env renders them in worker processes
-    #: (``stagegym.envs.render_pool``); a family that edits its model at run time leaves this False
-    render_from_state: ClassVar[bool] = False
 
     def __init__(
         self,

@@ -29,15 +29,16 @@ class Shards:
 
     Two ways to run a step (:meth:`step`):
 
-    * ``fused`` (state observations of a family on MuJoCo's own physics): one shard over every env, whose
+    * ``fused`` (a family on MuJoCo's own physics, state or pixel observations): one shard over every env, whose
       ``mujoco.batch`` steps all of them on ``threads`` threads of MuJoCo's own pool in one GIL-free call
       from the calling thread, which runs all the Python (controller, stage checks, observations) before
       and after it. Measured on Push a Ball, 2 cores: the physics of 2 envs in one such call scales
       1.9x, while handing shards to Python worker threads lost 150-250 us per step to thread wake-ups and
       GIL hand-offs (about the cost of a whole env step): stepped that way, 2-4 envs ran slower than one.
-    * otherwise (pixel observations, where rendering dominates, or a family that steps its own physics
-      in Python): ``threads`` shards, each owned by one :class:`ShardPool` thread that runs its Python,
-      physics and rendering (GL contexts stay on the thread that made them).
+      Its pixel frames come from worker processes (``stagegym.envs.render_pool``).
+    * otherwise (a family that steps its own physics or edits its model while it runs): ``threads``
+      shards, each owned by one :class:`ShardPool` thread that runs its Python, physics and rendering
+      (GL contexts stay on the thread that made them).
     """
 
     slices: list[slice]
@@ -46,8 +47,8 @@ class Shards:
     pool: ShardPool | None
 
     @classmethod
-    def build(cls, envs: Sequence[StageEnv], num_threads: int | None, *, fused: bool = True) -> Shards:
-        """Shards for ``envs``: ``fused`` where the family allows it (see the class), else one per thread."""
+    def build(cls, envs: Sequence[StageEnv], num_threads: int | None) -> Shards:
+        """Shards for ``envs``: fused for a family on MuJoCo's own stepping, else one per thread."""
         from stagegym.envs.vector import BatchedHooks
 
         threads = (os.cpu_count() or 1) if num_threads is None or num_threads == 0 else int(num_threads)
@@ -56,19 +57,16 @@ class Shards:
         n = len(envs)
         threads = min(threads, n)
         cls_env = type(envs[0])
-        mujoco_physics = cls_env._simulate is StageEnv._simulate and not cls_env.own_physics
-        hooks_cls = (cls_env._batched_hooks() or BatchedHooks) if mujoco_physics else BatchedHooks
-        if fused and mujoco_physics:
+        if cls_env._simulate is StageEnv._simulate and not cls_env.own_physics:
+            hooks_cls = cls_env._batched_hooks() or BatchedHooks
             slices = [slice(0, n)]
             physics: list[PhysicsShard | OwnPhysics] = [PhysicsShard([e.model for e in envs], nthread=threads)]
             pool = None
-        else:
+        else:  # the family steps its own physics: each env's _simulate, the family's per-env hooks
+            hooks_cls = BatchedHooks
             bounds = np.linspace(0, n, threads + 1).round().astype(int)
             slices = [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
-            if mujoco_physics:
-                physics = [PhysicsShard([e.model for e in envs[s]]) for s in slices]
-            else:  # the family steps its own physics: each env's _simulate, the family's per-env hooks
-                physics = [OwnPhysics(envs[s]) for s in slices]
+            physics = [OwnPhysics(envs[s]) for s in slices]
             pool = ShardPool(len(slices))
         hooks = [hooks_cls(list(envs[s])) for s in slices]
         for h, p in zip(hooks, physics):

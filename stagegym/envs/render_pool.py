@@ -10,8 +10,8 @@ with the env's own observation code (``env._image_obs()``) into shared memory.
 
 Exactness: a frame depends only on the model and the positions ``mj_forward`` derives from the state row,
 so a worker's frame is the frame the env itself renders, bit for bit (tests compare them with single envs).
-That holds for a family whose camera images are a function of the state row alone, i.e. that never edits
-its ``MjModel`` while it runs (:attr:`StageEnv.render_from_state`); other families render on shard threads.
+That holds for a family that never edits its ``MjModel`` while it runs (neither sets
+:attr:`StageEnv.own_physics` nor overrides ``_simulate``); other families render on shard threads.
 """
 
 from __future__ import annotations

@@ -34,8 +34,8 @@ from gymnasium.vector.utils import batch_space, create_empty_array
 
 from stagegym.envs.base import StageEnv, env_reward
 from stagegym.envs.batched_sim import Shards
-from stagegym.sim.batched import PhysicsShard
 from stagegym.envs.render_pool import RenderPool
+from stagegym.sim.batched import PhysicsShard
 
 
 #: the info keys every StageEnv reports (kept as arrays; a task's further keys go through ``_add_info``)
@@ -134,11 +134,11 @@ class StageVectorEnv(VectorEnv):
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.frame_skip = first.frame_skip
 
-        # state observations, and pixels of a family whose frames follow from the state row: fused (Python
-        # here, the physics of all envs in one call on MuJoCo's threads), the frames rendered by one worker
-        # process per thread (RenderPool); other pixel envs: each shard on its own thread, rendering included
+        # a family on MuJoCo's own stepping: fused (Python here, the physics of all envs in one call on
+        # MuJoCo's threads), pixel frames rendered by one worker process per thread (RenderPool); a family
+        # that steps its own physics: each shard on its own thread, rendering included (see Shards)
         pixels = first.obs_mode != "state"
-        sh = Shards.build(self.envs, num_threads, fused=not pixels or env_class.render_from_state)
+        sh = Shards.build(self.envs, num_threads)
         self._sh = sh
         self._slices, self._shards, self._hooks = sh.slices, sh.physics, sh.hooks
         self.num_threads = sh.threads

@@ -37,7 +37,8 @@ class PhysicsShard:
     Each env keeps its own ``MjModel`` (``set_models``), so a family that edits its model at run time (a
     heightfield, a mass) stays exact. The env's own ``MjData`` stays the place its Python hooks read and
     write: :meth:`push` copies its state row (controls, mocap poses, ... and the warm start) in,
-    :meth:`fetch` copies the whole stepped ``MjData`` back out (about 5 us).
+    :meth:`fetch` copies the whole stepped ``MjData`` back out (Push a Ball: 7.6 us alone, ~17 us per env
+    right after a batch step of 32, its caches cold).
     """
 
     def __init__(self, models: Sequence[mujoco.MjModel], nthread: int = 1) -> None:
@@ -87,8 +88,6 @@ class OwnPhysics:
     update a soil model between substeps): each env's ``_simulate`` on its own ``MjData``, with the
     :class:`PhysicsShard` interface, so the batched envs stay exact for such a family too (its physics
     runs on the pool's threads, but not inside one MuJoCo call)."""
-
-    nthread = 1
 
     def __init__(self, envs: Sequence[Any]) -> None:
         self.envs = list(envs)

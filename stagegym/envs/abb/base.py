@@ -84,7 +84,6 @@ class AbbDeskEnv(StageEnv):
     """
 
     proprio_dim = 24
-    render_from_state = True  # the desk tasks move objects and targets through the state (mocap), never the model
 
     def __init__(self, *, control: str = "ee", **kwargs: Any) -> None:
         """``control``: ``"ee"`` (tool deltas, default) or ``"joint"``; ``kwargs``: :class:`StageEnv`'s."""
