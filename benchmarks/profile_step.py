@@ -53,7 +53,7 @@ PHYSICS = ("mujoco.mj_step", "mujoco.mj_step1", "mujoco.mj_step2")
 #: calls nested inside the hooks above (their time is already counted in a parent)
 NESTED = (
     "arm.apply",
-    "arm._ik_step",
+    "arm.obs_into",
     "mujoco.mj_jacSite",
     "np.cross",
     "np.linalg.solve",

@@ -20,6 +20,7 @@ from gymnasium import spaces
 from gymnasium.utils import EzPickle
 
 from stagegym.contracts import Expert
+from stagegym.sim.kernels import all_finite, clip_action, divergence
 from stagegym.sim.render import CameraRenderer
 from stagegym.sim.state import get_physics_state, physics_state_size, set_physics_state
 from stagegym.spec import TaskSpec
@@ -31,6 +32,9 @@ _DIVERGENCE_WARNINGS = np.array(
     [int(mujoco.mjtWarning.mjWARN_BADQPOS), int(mujoco.mjtWarning.mjWARN_BADQVEL), int(mujoco.mjtWarning.mjWARN_BADQACC)]
 )
 _DIVERGENCE_INDICES: tuple[int, ...] = tuple(int(i) for i in _DIVERGENCE_WARNINGS)
+_DIVERGENCE_INDICES_ARRAY = _DIVERGENCE_WARNINGS.astype(np.int64)
+#: action dtypes that the compiled check takes (others go through the general path)
+_FAST_ACTION_DTYPES = (np.dtype(np.float32), np.dtype(np.float64))
 OBS_MODES: tuple[str, ...] = ("state", "pixels", "pixels+state")
 REWARD_TYPES: tuple[str, ...] = ("sparse", "dense")
 
@@ -177,6 +181,10 @@ class StageEnv(gym.Env, EzPickle, ABC):
         )
 
         self.action_space = self._make_action_space()
+        # the bounds the compiled action check clips to (float32 boxes; others take the general path)
+        f32 = self.action_space.dtype == np.float32
+        self._action_low = np.ascontiguousarray(self.action_space.low, dtype=np.float32) if f32 else None
+        self._action_high = np.ascontiguousarray(self.action_space.high, dtype=np.float32) if f32 else None
         self.observation_space = self._make_observation_space()
 
         n = self.task.num_stages
@@ -489,10 +497,15 @@ class StageEnv(gym.Env, EzPickle, ABC):
     # ------------------------------------------------------------------ internals
     def _check_action(self, action: Any) -> np.ndarray:
         space = self.action_space
-        if type(action) is np.ndarray and action.dtype.kind == "f" and action.shape == space.shape:
-            arr = action.astype(np.float64)
-            if math.isfinite(arr.sum()):  # the common case, checked cheaply; errors take the path below
-                return np.minimum(np.maximum(arr, space.low), space.high)
+        if (
+            type(action) is np.ndarray
+            and action.shape == space.shape
+            and action.dtype in _FAST_ACTION_DTYPES
+            and self._action_low is not None
+        ):
+            arr, finite = clip_action(action, self._action_low, self._action_high)
+            if finite:  # the common case, one compiled call; errors take the path below
+                return arr
         try:
             arr = np.asarray(action)
         except Exception as exc:  # noqa: BLE001
@@ -531,11 +544,10 @@ class StageEnv(gym.Env, EzPickle, ABC):
         mujoco.mj_step1(m, d)
 
     def _divergence_count(self) -> int:
-        views = self._data_views()
-        w = views[0]
-        return sum(int(w[i]) for i in _DIVERGENCE_INDICES)
+        w, _, _, _, _ = self._data_views()
+        return int(sum(int(w[i]) for i in _DIVERGENCE_INDICES))
 
-    def _data_views(self) -> tuple[np.ndarray, ...]:
+    def _data_views(self) -> tuple[Any, ...]:
         """Views of ``self.data`` read every step (warning counters, qpos, qvel, mocap_pos), made once:
         an MjData never moves its arrays, and building a view costs as much as the check itself."""
         views = self.__dict__.get("_views_of_data")
@@ -546,16 +558,17 @@ class StageEnv(gym.Env, EzPickle, ABC):
         return views
 
     def _physics_diverged(self) -> bool:
-        count = self._divergence_count()
+        w, qpos, qvel, mocap, _ = self._data_views()
+        count, finite = divergence(w, _DIVERGENCE_INDICES_ARRAY, qpos, qvel, mocap)
         diverged = count > self._divergence_seen
         self._divergence_seen = count
-        _, qpos, qvel, mocap, _ = self._data_views()
-        # dot products: NaN/inf propagate, as with sums, in one cheap call per array
-        return diverged or not math.isfinite(float(np.dot(qpos, qpos)) + float(np.dot(qvel, qvel)) + float(mocap.sum()))
+        return diverged or not finite
 
     @staticmethod
     def _obs_finite(obs: Any) -> bool:
         """Whether every float array of an observation is finite (uint8 pixels always are)."""
+        if type(obs) is np.ndarray and obs.dtype == np.float32 and obs.ndim == 1:
+            return all_finite(obs)  # a state observation: one compiled call
         parts = obs.values() if isinstance(obs, dict) else (obs,)
         return all(p.dtype.kind != "f" or bool(np.isfinite(p).all()) for p in parts)
 

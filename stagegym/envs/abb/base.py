@@ -13,6 +13,7 @@ from gymnasium import spaces
 from stagegym.envs.abb.robot import FINGER_PADS, FINGER_TRAVEL, HOME_QPOS, ArmController, attach_arm
 from stagegym.envs.base import StageEnv
 from stagegym.sim.assets import load_spec
+from stagegym.sim.kernels import pinch, touching
 from stagegym.spec import Stage, TaskSpec
 
 CONTROL_MODES: tuple[str, ...] = ("ee", "joint")
@@ -97,6 +98,7 @@ class AbbDeskEnv(StageEnv):
         self._masks: dict[bytes, np.ndarray] = {}
         self._pad_mask_left, self._pad_mask_right = self._mask(self._pad_ids[:1]), self._mask(self._pad_ids[1:])
         self._obs_buf = np.zeros(self._state_dim())
+        self._obs_rows = self._obs_buf[None]
         self._grasp_memo: dict[tuple[int, bytes], bool] = {}
         self._bind_task()
 
@@ -153,21 +155,8 @@ class AbbDeskEnv(StageEnv):
         self.arm.apply(action)
 
     def _state_obs(self) -> np.ndarray:
-        d, arm = self.data, self.arm
-        h = arm.h
         buf = self._obs_buf  # filled in place: this runs every step
-        buf[0:7] = d.qpos[arm._qs] if arm._views else d.qpos[h.qpos]
-        buf[7:14] = d.qvel[arm._dof] if arm._views else d.qvel[h.dof]
-        fingers = d.qpos[h.finger_qpos].tolist()
-        buf[14] = fingers[0] + fingers[1]
-        tx, ty, tz = d.site_xpos[h.tcp].tolist()
-        m = d.site_xmat[h.tcp]
-        yaw = math.atan2(m[3], m[0])  # ArmController.tcp_yaw, inlined
-        if self.control == "ee":
-            gx, gy, gz = arm.target_pos.tolist()
-            buf[15:24] = (tx, ty, tz, math.sin(yaw), math.cos(yaw), gx - tx, gy - ty, gz - tz, wrap_angle(arm.target_yaw - yaw))
-        else:
-            buf[15:20] = (tx, ty, tz, math.sin(yaw), math.cos(yaw))
+        self.arm.obs_into(self._obs_rows)
         self._task_obs_into(buf[24:])
         return buf.astype(np.float32)
 
@@ -201,13 +190,9 @@ class AbbDeskEnv(StageEnv):
 
     def _touching(self, geoms_a: np.ndarray, geoms_b: np.ndarray) -> bool:
         """Whether any geom of ``geoms_a`` is in contact with any geom of ``geoms_b``."""
-        n = self.data.ncon
-        if n == 0:
+        if self.data.ncon == 0:
             return False
-        g = self.data.contact.geom[:n]
-        g1, g2 = g[:, 0], g[:, 1]
-        a, b = self._mask(geoms_a), self._mask(geoms_b)
-        return bool(np.any((a[g1] & b[g2]) | (a[g2] & b[g1])))
+        return touching(self.data.contact.geom, self._mask(geoms_a), self._mask(geoms_b))
 
     def _grasped(self, geoms: np.ndarray) -> bool:
         """A two-sided pinch: each jaw presses on the object with its inner face.
@@ -225,20 +210,12 @@ class AbbDeskEnv(StageEnv):
         return hit
 
     def _pinch(self, geoms: np.ndarray) -> bool:
-        n = self.data.ncon
-        if n == 0:
+        d = self.data
+        if d.ncon == 0:
             return False
-        contact = self.data.contact
-        g = contact.geom[:n]
-        g1, g2 = g[:, 0], g[:, 1]
-        obj = self._mask(geoms)
-        with_obj = obj[g1] | obj[g2]
-        if not with_obj.any():
-            return False
-        axis = self.data.site_xmat[self.arm.h.tcp].reshape(3, 3)[:, 0]
-        side = with_obj & (np.abs(contact.frame[:n, :3] @ axis) > 0.7)
-        pads = self._pad_mask_left, self._pad_mask_right
-        return bool(np.any(side & (pads[0][g1] | pads[0][g2]))) and bool(np.any(side & (pads[1][g1] | pads[1][g2])))
+        contact = d.contact
+        m = d.site_xmat[self.arm.h.tcp]  # the closing axis: column 0 of the row-major tool rotation
+        return pinch(contact.geom, contact.frame, self._mask(geoms), self._pad_mask_left, self._pad_mask_right, m[0], m[3], m[6], 0.7)
 
     def _set_down_latch(self, latched: bool, geoms: np.ndarray, support: np.ndarray, height: float) -> bool:
         """Track whether an object was *set down*: it rested on ``support`` while both jaws held it.

@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from stagegym.envs.abb.kernels import arm_apply, arm_obs
 from stagegym.sim.assets import load_spec
 
 #: Names of the arm's elements in a composed scene carry this prefix.
@@ -106,19 +107,60 @@ class ArmController:
         self.control = control
         self.h = ArmHandles.from_model(model)
         self.max_dq = JOINT_SPEED_LIMITS * control_dt
-        self._jacp = np.zeros((3, model.nv))
-        self._jacr = np.zeros((3, model.nv))
-        self._jac = np.zeros((6, 7))
-        self._err = np.zeros(6)
-        self._jjt, self._chol = np.zeros((6, 6)), np.zeros((6, 6))
-        self._x, self._x0, self._jnull = np.zeros(6), np.zeros(6), np.zeros(6)
-        self._goal = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])
-        self._task_damping = np.eye(6) * self.damping**2
-        self._proj_damping = np.eye(6) * 1e-8
-        self._null = np.zeros(7)
-        self._views: bool | None = None
-        self.target_pos = np.zeros(3)
-        self.target_yaw = 0.0
+        #: the controller's memory, one row: tool target x, y, z and yaw (the batched vector env rebinds it to a
+        #: row of its own array, :meth:`use_state_row`)
+        self._target = np.zeros((1, 4))
+        self._row = np.zeros(1, dtype=np.int64)
+        h = self.h
+        jnt = np.array([model.joint(n).id for n in ARM_JOINTS], dtype=np.int64)
+        gains = (self.pos_step, self.max_lead, self.yaw_step, self.joint_step, self.jaw_step, self.damping, self.null_gain, FINGER_TRAVEL)
+        #: the kernels' arguments after the data arrays (see stagegym.envs.abb.kernels)
+        self.kernel_args = (
+            np.asarray(h.qpos, dtype=np.int64),
+            np.asarray(h.ctrl, dtype=np.int64),
+            jnt,
+            int(h.tcp),
+            int(h.gripper_ctrl),
+            np.asarray(h.low, dtype=np.float64),
+            np.asarray(h.high, dtype=np.float64),
+            np.asarray(self.max_dq, dtype=np.float64),
+            HOME_QPOS.astype(np.float64),
+            self.workspace_low.astype(np.float64),
+            self.workspace_high.astype(np.float64),
+            np.array(gains, dtype=np.float64),
+        )
+        self.obs_args = (
+            np.asarray(h.qpos, dtype=np.int64),
+            np.asarray(h.dof, dtype=np.int64),
+            np.asarray(h.finger_qpos, dtype=np.int64),
+            int(h.tcp),
+        )
+        # one-row views of the data (an MjData never moves its arrays)
+        d = data
+        self._data_rows = (d.qpos[None], d.ctrl[None], d.site_xpos[None], d.site_xmat[None], d.xanchor[None], d.xaxis[None])
+        self._obs_rows = (d.qpos[None], d.qvel[None], d.site_xpos[None], d.site_xmat[None])
+
+    @property
+    def target_pos(self) -> np.ndarray:
+        """The tool target position (a copy; assign to change it)."""
+        return self._target[0, :3].copy()
+
+    @target_pos.setter
+    def target_pos(self, value: np.ndarray) -> None:
+        self._target[0, :3] = value
+
+    @property
+    def target_yaw(self) -> float:
+        return float(self._target[0, 3])
+
+    @target_yaw.setter
+    def target_yaw(self, value: float) -> None:
+        self._target[0, 3] = value
+
+    def use_state_row(self, row: np.ndarray) -> None:
+        """Keep the controller's memory in ``row`` (a (1, 4) view of a batch's array) from now on."""
+        row[:] = self._target
+        self._target = row
 
     @property
     def action_dim(self) -> int:
@@ -151,94 +193,18 @@ class ArmController:
         self.data.ctrl[self.h.gripper_ctrl] = self.data.qpos[self.h.finger_qpos[0]]
 
     def apply(self, action: np.ndarray) -> None:
-        # Runs every env step (~0.3 ms of physics follow it): scalar math on Python floats where the
-        # vectors have 3 or 4 entries, one numpy call per 7-vector, views bound once in _bind_views.
-        if self._views is None:
-            self._bind_views()
-        d = self.data
-        q = d.qpos[self._qs]
-        if self.control == "ee":
-            ax, ay, az, ayaw = action[:4].tolist()
-            tx, ty, tz = self._tcp.tolist()
-            px, py, pz = self.target_pos.tolist()
-            step, lead = self.pos_step, self.max_lead
-            (lx, ly, lz), (hx, hy, hz) = self._ws_low, self._ws_high
-            self.target_pos = np.array(
-                [
-                    min(max(tx + min(max(px + ax * step - tx, -lead), lead), lx), hx),
-                    min(max(ty + min(max(py + ay * step - ty, -lead), lead), ly), hy),
-                    min(max(tz + min(max(pz + az * step - tz, -lead), lead), lz), hz),
-                ]
-            )
-            self.target_yaw = min(max(self.target_yaw + ayaw * self.yaw_step, -math.pi), math.pi)
-            dq = self._ik_step(q)
-        else:
-            dq = action[:7] * self.joint_step
-        np.minimum(np.maximum(dq, self._neg_max_dq), self.max_dq, out=dq)
-        dq += q
-        d.ctrl[self._cs] = np.minimum(np.maximum(dq, self.h.low), self.h.high, out=dq)
-        # The servo gripper moves its jaws at a bounded speed; snapping them open would fling a
-        # squeezed object.
-        jaw = FINGER_TRAVEL * 0.5 * (1.0 - float(action[-1]))
-        g = self.h.gripper_ctrl
-        prev = float(d.ctrl[g])
-        d.ctrl[g] = min(max(jaw, prev - self.jaw_step), prev + self.jaw_step)
+        """Turn a validated float64 action into the arm's 8 controls (one compiled call, ``arm_apply``)."""
+        qpos, ctrl, site_xpos, site_xmat, xanchor, xaxis = self._data_rows
+        arm_apply(self._row, action[None], self.control == "ee", qpos, ctrl, site_xpos, site_xmat, xanchor, xaxis, self._target, *self.kernel_args)
 
-    def _bind_views(self) -> None:
-        """Views into the data this controller drives (they stay valid: MjData never moves its arrays)."""
-        d, h = self.data, self.h
-        self._qs, self._cs = _index(h.qpos), _index(h.ctrl)
-        self._tcp = d.site_xpos[h.tcp]
-        self._tcp_mat = d.site_xmat[h.tcp]
-        self._dof = _index(h.dof)
-        self._neg_max_dq = -self.max_dq
-        self._ws_low, self._ws_high = self.workspace_low.tolist(), self.workspace_high.tolist()
-        self._views = True
-
-    def _ik_step(self, q: np.ndarray) -> np.ndarray:
-        d, h = self.data, self.h
-        mujoco.mj_jacSite(self.model, d, self._jacp, self._jacr, h.tcp)
-        jac = self._jac
-        jac[:3] = self._jacp[:, self._dof]
-        jac[3:] = self._jacr[:, self._dof]
-        # Position error, then the rotation error: the axis-angle w with goal = exp([w]x) rot, read off
-        # the skew part of goal @ rot.T, where the goal is the tool pointing down turned by target_yaw
-        # (Rz(yaw) @ R_DOWN = [[c, s, 0], [s, -c, 0], [0, 0, -1]]); only the needed entries are formed.
-        tx, ty, tz = self._tcp.tolist()
-        gx, gy, gz = self.target_pos.tolist()
-        r00, r01, r02, r10, r11, r12, r20, r21, r22 = self._tcp_mat.tolist()
-        c, s = math.cos(self.target_yaw), math.sin(self.target_yaw)
-        m21, m12 = -r12, s * r20 - c * r21
-        m02, m20 = c * r20 + s * r21, -r02
-        m10, m01 = s * r00 - c * r01, c * r10 + s * r11
-        err = self._err
-        err[:] = (gx - tx, gy - ty, gz - tz, 0.5 * (m21 - m12), 0.5 * (m02 - m20), 0.5 * (m10 - m01))
-        # Damped least squares for the tool; a null-space pull towards home projected with the
-        # (almost) exact pseudo-inverse, so that it never disturbs the tool (a damped projector
-        # leaks and leaves a steady tool error of millimetres). MuJoCo's Cholesky on preallocated
-        # buffers: about a tenth of the cost of np.linalg.solve at this size.
-        jjt, chol = self._jjt, self._chol
-        np.matmul(jac, jac.T, out=jjt)
-        np.add(jjt, self._task_damping, out=chol)
-        mujoco.mju_cholFactor(chol, 0.0)
-        mujoco.mju_cholSolve(self._x, chol, err)
-        null = self._null
-        np.subtract(HOME_QPOS, q, out=null)
-        null *= self.null_gain
-        np.matmul(jac, null, out=self._jnull)
-        np.add(jjt, self._proj_damping, out=chol)
-        mujoco.mju_cholFactor(chol, 0.0)
-        mujoco.mju_cholSolve(self._x0, chol, self._jnull)
-        x = self._x
-        x -= self._x0
-        out = jac.T @ x
-        out += null
-        return out
+    def obs_into(self, out: np.ndarray) -> None:
+        """The 24 arm terms of the state observation into ``out`` (a (1, n >= 24) float64 view)."""
+        qpos, qvel, site_xpos, site_xmat = self._obs_rows
+        arm_obs(self._row, out, self.control == "ee", qpos, qvel, site_xpos, site_xmat, self._target, *self.obs_args)
 
     # ---------------------------------------------------------------- state
     def extra_state(self) -> np.ndarray:
-        return np.concatenate([self.target_pos, [self.target_yaw]])
+        return self._target[0].copy()
 
     def set_extra_state(self, extra: np.ndarray) -> None:
-        self.target_pos = np.array(extra[:3], dtype=np.float64)
-        self.target_yaw = float(extra[3])
+        self._target[0] = extra[:4]

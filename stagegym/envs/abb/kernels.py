@@ -1,0 +1,221 @@
+"""Compiled per-step kernels of the ABB arm: the controller (tool target, IK, clips, jaw) and the arm's
+observation terms, for one env or the rows of a batch.
+
+Why compiled (numba): a control step's physics is 250-450 us and the Python around it was 60-100 us,
+spread over dozens of 1-3 us numpy and MuJoCo calls on 3- to 7-vectors; one call of a loop compiled to
+machine code does the same work in about a microsecond. Every kernel takes arrays with a leading batch
+axis and a list of ``rows`` to work on: a single env passes its ``MjData`` fields as one-row views
+(``d.qpos[None]``), the batched vector env the rows of its ``mujoco.batch`` — the very same machine code
+for both, so a batched env equals a single env bit for bit.
+
+Floating point: no fast-math, so every operation is IEEE in program order (the results do not depend
+on vectorisation). The tool Jacobian is formed from the joint axes and anchors (``xaxis``, ``xanchor``),
+as ``mj_jacSite`` forms it for a chain of hinges: the same matrix to ~1e-16.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+#: slots of the per-env controller state row (``target``): the tool target position and yaw
+TX, TY, TZ, TYAW = 0, 1, 2, 3
+
+
+#: the kernels' signatures, declared so that each compiles once (at import, then from numba's on-disk cache)
+#: for every array layout: one-row views of an ``MjData`` and strided rows of a batch take the same code
+#: (the data a kernel only reads is declared read-only: a batch binds computed fields as read-only arrays)
+_I1, _F1, _F2 = "int64[:]", "float64[:]", "float64[:, :]"
+_R2, _R3 = "Array(float64, 2, 'A', readonly=True)", "Array(float64, 3, 'A', readonly=True)"
+
+
+@njit("void(float64[:, :], float64[:], float64[:])", cache=True)
+def _chol_solve6(a: np.ndarray, b: np.ndarray, x: np.ndarray) -> None:
+    """Solve ``a @ x = b`` for a symmetric positive definite 6x6 ``a`` (Cholesky, in place in ``a``)."""
+    n = 6
+    for j in range(n):
+        s = a[j, j]
+        for k in range(j):
+            s -= a[j, k] * a[j, k]
+        d = math.sqrt(s)
+        a[j, j] = d
+        for i in range(j + 1, n):
+            s = a[i, j]
+            for k in range(j):
+                s -= a[i, k] * a[j, k]
+            a[i, j] = s / d
+    for i in range(n):  # forward: L y = b
+        s = b[i]
+        for k in range(i):
+            s -= a[i, k] * x[k]
+        x[i] = s / a[i, i]
+    for i in range(n - 1, -1, -1):  # back: L^T x = y
+        s = x[i]
+        for k in range(i + 1, n):
+            s -= a[k, i] * x[k]
+        x[i] = s / a[i, i]
+
+
+@njit(
+    f"void({_I1}, {_R2}, boolean, {_R2}, {_F2}, {_R3}, {_R3}, {_R3}, {_R3}, {_F2}, {_I1}, {_I1}, {_I1}, int64, int64, "
+    f"{_F1}, {_F1}, {_F1}, {_F1}, {_F1}, {_F1}, {_F1})",
+    cache=True,
+)
+def arm_apply(
+    rows: np.ndarray,
+    actions: np.ndarray,
+    ee: bool,
+    qpos: np.ndarray,
+    ctrl: np.ndarray,
+    site_xpos: np.ndarray,
+    site_xmat: np.ndarray,
+    xanchor: np.ndarray,
+    xaxis: np.ndarray,
+    target: np.ndarray,
+    qadr: np.ndarray,
+    cadr: np.ndarray,
+    jnt: np.ndarray,
+    tcp: int,
+    grip: int,
+    low: np.ndarray,
+    high: np.ndarray,
+    max_dq: np.ndarray,
+    home: np.ndarray,
+    ws_low: np.ndarray,
+    ws_high: np.ndarray,
+    gains: np.ndarray,
+) -> None:
+    """The controller of :class:`~stagegym.envs.abb.robot.ArmController` for each env ``rows[r]`` with action
+    ``actions[r]``: move its tool target (``target[row]``) and write its 8 controls into ``ctrl[row]``.
+
+    ``gains`` = (pos_step, max_lead, yaw_step, joint_step, jaw_step, damping, null_gain, jaw_travel).
+    """
+    pos_step, lead, yaw_step, joint_step = gains[0], gains[1], gains[2], gains[3]
+    jaw_step, damping, null_gain, travel = gains[4], gains[5], gains[6], gains[7]
+    jac = np.empty((6, 7))
+    jjt = np.empty((6, 6))
+    chol = np.empty((6, 6))
+    err = np.empty(6)
+    x = np.empty(6)
+    x0 = np.empty(6)
+    jnull = np.empty(6)
+    null = np.empty(7)
+    dq = np.empty(7)
+    q = np.empty(7)
+    for r in range(rows.shape[0]):
+        i = rows[r]
+        a = actions[r]
+        for k in range(7):
+            q[k] = qpos[i, qadr[k]]
+        if ee:
+            t = target[i]
+            for k in range(3):
+                tool = site_xpos[i, tcp, k]
+                step = min(max(t[k] + a[k] * pos_step - tool, -lead), lead)
+                t[k] = min(max(tool + step, ws_low[k]), ws_high[k])
+            t[TYAW] = min(max(t[TYAW] + a[3] * yaw_step, -math.pi), math.pi)
+            # the tool Jacobian of the hinge chain: linear axis x (tool - anchor), angular axis
+            px, py, pz = site_xpos[i, tcp, 0], site_xpos[i, tcp, 1], site_xpos[i, tcp, 2]
+            for k in range(7):
+                j = jnt[k]
+                ax, ay, az = xaxis[i, j, 0], xaxis[i, j, 1], xaxis[i, j, 2]
+                dx, dy, dz = px - xanchor[i, j, 0], py - xanchor[i, j, 1], pz - xanchor[i, j, 2]
+                jac[0, k] = ay * dz - az * dy
+                jac[1, k] = az * dx - ax * dz
+                jac[2, k] = ax * dy - ay * dx
+                jac[3, k] = ax
+                jac[4, k] = ay
+                jac[5, k] = az
+            # position error, then the axis-angle rotation error towards the tool pointing down turned by
+            # the target yaw (goal = Rz(yaw) @ diag(1, -1, -1)), read off the skew part of goal @ rot.T
+            m = site_xmat[i, tcp]
+            c, s = math.cos(t[TYAW]), math.sin(t[TYAW])
+            m21, m12 = -m[5], s * m[6] - c * m[7]
+            m02, m20 = c * m[6] + s * m[7], -m[2]
+            m10, m01 = s * m[0] - c * m[1], c * m[3] + s * m[4]
+            err[0], err[1], err[2] = t[0] - px, t[1] - py, t[2] - pz
+            err[3], err[4], err[5] = 0.5 * (m21 - m12), 0.5 * (m02 - m20), 0.5 * (m10 - m01)
+            # damped least squares for the tool; the null-space pull towards home is projected with the
+            # (almost) exact pseudo-inverse, so that it never disturbs the tool
+            for u in range(6):
+                for v in range(6):
+                    acc = 0.0
+                    for k in range(7):
+                        acc += jac[u, k] * jac[v, k]
+                    jjt[u, v] = acc
+            for u in range(6):
+                for v in range(6):
+                    chol[u, v] = jjt[u, v]
+                chol[u, u] += damping * damping
+            _chol_solve6(chol, err, x)
+            for k in range(7):
+                null[k] = null_gain * (home[k] - q[k])
+            for u in range(6):
+                acc = 0.0
+                for k in range(7):
+                    acc += jac[u, k] * null[k]
+                jnull[u] = acc
+            for u in range(6):
+                for v in range(6):
+                    chol[u, v] = jjt[u, v]
+                chol[u, u] += 1e-8
+            _chol_solve6(chol, jnull, x0)
+            for u in range(6):
+                x[u] -= x0[u]
+            for k in range(7):
+                acc = 0.0
+                for u in range(6):
+                    acc += jac[u, k] * x[u]
+                dq[k] = acc + null[k]
+        else:
+            for k in range(7):
+                dq[k] = a[k] * joint_step
+        for k in range(7):
+            v = min(max(dq[k], -max_dq[k]), max_dq[k]) + q[k]
+            ctrl[i, cadr[k]] = min(max(v, low[k]), high[k])
+        # the servo gripper moves its jaws at a bounded speed: snapping them open would fling an object
+        jaw = travel * 0.5 * (1.0 - a[a.shape[0] - 1])
+        prev = ctrl[i, grip]
+        ctrl[i, grip] = min(max(jaw, prev - jaw_step), prev + jaw_step)
+
+
+@njit(f"void({_I1}, {_F2}, boolean, {_R2}, {_R2}, {_R3}, {_R3}, {_R2}, {_I1}, {_I1}, {_I1}, int64)", cache=True)
+def arm_obs(
+    rows: np.ndarray,
+    out: np.ndarray,
+    ee: bool,
+    qpos: np.ndarray,
+    qvel: np.ndarray,
+    site_xpos: np.ndarray,
+    site_xmat: np.ndarray,
+    target: np.ndarray,
+    qadr: np.ndarray,
+    dadr: np.ndarray,
+    fingers: np.ndarray,
+    tcp: int,
+) -> None:
+    """The 24 arm terms of the state observation of each env ``rows[r]`` into ``out[r, :24]``: joint positions
+    and velocities, jaw opening, tool position, tool yaw as sin/cos, the tool target relative to the tool
+    (position and wrapped yaw; zero with joint control)."""
+    for r in range(rows.shape[0]):
+        i = rows[r]
+        o = out[r]
+        for k in range(7):
+            o[k] = qpos[i, qadr[k]]
+            o[7 + k] = qvel[i, dadr[k]]
+        o[14] = qpos[i, fingers[0]] + qpos[i, fingers[1]]
+        tx, ty, tz = site_xpos[i, tcp, 0], site_xpos[i, tcp, 1], site_xpos[i, tcp, 2]
+        m = site_xmat[i, tcp]
+        yaw = math.atan2(m[3], m[0])
+        o[15], o[16], o[17] = tx, ty, tz
+        o[18], o[19] = math.sin(yaw), math.cos(yaw)
+        if ee:
+            t = target[i]
+            o[20], o[21], o[22] = t[0] - tx, t[1] - ty, t[2] - tz
+            period = 2.0 * math.pi
+            o[23] = (t[TYAW] - yaw + period / 2) % period - period / 2
+        else:
+            for k in range(20, 24):
+                o[k] = 0.0
