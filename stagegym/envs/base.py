@@ -189,6 +189,8 @@ class StageEnv(gym.Env, EzPickle, ABC):
 
         n = self.task.num_stages
         self._stages_done = np.zeros(n, dtype=bool)
+        self._num_stages = n
+        self._stage = 0  # == count_nonzero(_stages_done), kept beside it: read several times a step
         self._elapsed = 0
         self._episode = 0
         self._needs_reset = True
@@ -281,6 +283,7 @@ class StageEnv(gym.Env, EzPickle, ABC):
         self._reset_sim(self.np_random)
         mujoco.mj_forward(self.model, self.data)
         self._stages_done[:] = False
+        self._stage = 0
         self._elapsed = 0
         self._episode += 1
         self._needs_reset = False
@@ -293,7 +296,10 @@ class StageEnv(gym.Env, EzPickle, ABC):
             raise RuntimeError(f"{self.task.env_id}: call reset() before step() (and again after an episode ends).")
         action = self._check_action(action)
         previous = self._potential
-        completed, unstable, terminated = self.simulate(action)
+        completed, unstable = self._advance(action)  # simulate(), inlined: this runs every step
+        terminated = self._stage == self._num_stages
+        if terminated or unstable:
+            self._needs_reset = True
         reward = env_reward(self.reward_type, completed, previous, self._potential)
         obs = self._get_obs()
         if unstable or not self._obs_finite(obs):
@@ -313,7 +319,7 @@ class StageEnv(gym.Env, EzPickle, ABC):
         if check:
             action = self._check_action(action)
         completed, unstable = self._advance(action)
-        terminated = bool(self._stages_done.all())
+        terminated = self._stage == self._num_stages
         if terminated or unstable:
             self._needs_reset = True
         return SimStep(completed, unstable, terminated)
@@ -334,9 +340,10 @@ class StageEnv(gym.Env, EzPickle, ABC):
         completed = -1
         if not unstable:
             self._after_physics()
-            k = self.stage
-            if k < self.task.num_stages and self._stage_predicate(k):
+            k = self._stage
+            if k < self._num_stages and self._stage_predicate(k):
                 self._stages_done[k] = True
+                self._stage = k + 1
                 completed = k
             self._potential = self._compute_potential()
         return completed, unstable
@@ -365,7 +372,7 @@ class StageEnv(gym.Env, EzPickle, ABC):
     @property
     def stage(self) -> int:
         """Number of stages done, in order (== index of the stage being worked on)."""
-        return int(np.count_nonzero(self._stages_done))
+        return self._stage
 
     @property
     def potential(self) -> float:
@@ -438,8 +445,7 @@ class StageEnv(gym.Env, EzPickle, ABC):
         return twin
 
     def _compute_potential(self) -> float:
-        k = self.stage
-        n = self.task.num_stages
+        k, n = self._stage, self._num_stages
         if k >= n:
             return 1.0
         progress = min(max(float(self._stage_progress(k)), 0.0), 0.999)
@@ -447,10 +453,10 @@ class StageEnv(gym.Env, EzPickle, ABC):
 
     def _info(self, completed: int, *, unstable: bool) -> dict[str, Any]:
         return {
-            "stage": self.stage,
+            "stage": self._stage,
             "stages_done": self._stages_done.copy(),
             "stage_completed": int(completed),
-            "is_success": bool(self._stages_done.all()),
+            "is_success": self._stage == self._num_stages,
             "potential": float(self._potential),
             "sim_unstable": bool(unstable),
         }
@@ -488,6 +494,7 @@ class StageEnv(gym.Env, EzPickle, ABC):
         set_physics_state(self.model, self.data, state[:p])
         self._tick += 1
         self._stages_done[:] = state[p : p + n] > 0.5
+        self._stage = int(np.count_nonzero(self._stages_done))
         self._elapsed = int(state[p + n])
         self._potential = float(state[p + n + 1])
         self._set_extra_state(state[p + n + 2 :])

@@ -99,7 +99,7 @@ class AbbDeskEnv(StageEnv):
         self._pad_mask_left, self._pad_mask_right = self._mask(self._pad_ids[:1]), self._mask(self._pad_ids[1:])
         self._obs_buf = np.zeros(self._state_dim())
         self._obs_rows = self._obs_buf[None]
-        self._grasp_memo: dict[tuple[int, bytes], bool] = {}
+        self._grasp_memo: tuple[int, np.ndarray | None, bool] = (-1, None, False)
         self._bind_task()
 
     # ---------------------------------------------------------------- task hooks
@@ -201,12 +201,11 @@ class AbbDeskEnv(StageEnv):
         the open jaws on top of an object, or pushing it with one finger, is not a grasp.
         Memoised per physics state: stage checks and shaping ask the same question each step.
         """
-        key = (self._tick, geoms.tobytes())
-        hit = self._grasp_memo.get(key)
-        if hit is None:
-            hit = self._grasp_memo[key] = self._pinch(geoms)
-            if len(self._grasp_memo) > 16:
-                self._grasp_memo = {key: hit}
+        tick, memo_geoms, hit = self._grasp_memo
+        if tick == self._tick and memo_geoms is geoms:  # the same array object, asked again this state
+            return hit
+        hit = self._pinch(geoms)
+        self._grasp_memo = (self._tick, geoms, hit)
         return hit
 
     def _pinch(self, geoms: np.ndarray) -> bool:
@@ -235,6 +234,17 @@ class AbbDeskEnv(StageEnv):
 
     def _on_desk(self, geoms: np.ndarray) -> bool:
         return self._touching(np.array([self._desk_id]), geoms)
+
+    def _point_on(self, body: int, local: tuple[float, float, float]) -> tuple[float, float, float]:
+        """World position of a point given in ``body``'s frame, on floats (stage checks run every step)."""
+        x, y, z = self.data.xpos[body].tolist()
+        m = self.data.xmat[body].tolist()  # row-major 3x3
+        u, v, w = local
+        return (x + m[0] * u + m[1] * v + m[2] * w, y + m[3] * u + m[4] * v + m[5] * w, z + m[6] * u + m[7] * v + m[8] * w)
+
+    def _tcp(self) -> list[float]:
+        """The tool position as floats."""
+        return self.data.site_xpos[self.arm.h.tcp].tolist()
 
     def _body_geoms(self, body: str) -> np.ndarray:
         bid = self.model.body(body).id

@@ -58,11 +58,7 @@ def _chol_solve6(a: np.ndarray, b: np.ndarray, x: np.ndarray) -> None:
         x[i] = s / a[i, i]
 
 
-@njit(
-    f"void({_I1}, {_R2}, boolean, {_R2}, {_F2}, {_R3}, {_R3}, {_R3}, {_R3}, {_F2}, {_I1}, {_I1}, {_I1}, int64, int64, "
-    f"{_F1}, {_F1}, {_F1}, {_F1}, {_F1}, {_F1}, {_F1})",
-    cache=True,
-)
+@njit(f"void({_I1}, {_R2}, boolean, {_R2}, {_F2}, {_R3}, {_R3}, {_R3}, {_R3}, {_F2}, int64[:, :], {_R2})", cache=True)
 def arm_apply(
     rows: np.ndarray,
     actions: np.ndarray,
@@ -74,26 +70,23 @@ def arm_apply(
     xanchor: np.ndarray,
     xaxis: np.ndarray,
     target: np.ndarray,
-    qadr: np.ndarray,
-    cadr: np.ndarray,
-    jnt: np.ndarray,
-    tcp: int,
-    grip: int,
-    low: np.ndarray,
-    high: np.ndarray,
-    max_dq: np.ndarray,
-    home: np.ndarray,
-    ws_low: np.ndarray,
-    ws_high: np.ndarray,
-    gains: np.ndarray,
+    ids: np.ndarray,
+    consts: np.ndarray,
 ) -> None:
     """The controller of :class:`~stagegym.envs.abb.robot.ArmController` for each env ``rows[r]`` with action
     ``actions[r]``: move its tool target (``target[row]``) and write its 8 controls into ``ctrl[row]``.
 
-    ``gains`` = (pos_step, max_lead, yaw_step, joint_step, jaw_step, damping, null_gain, jaw_travel).
+    ``ids`` (3, 8): the 7 joints' qpos addresses, actuator ids and joint ids, then (tool site, gripper
+    actuator, 0) in the last column. ``consts`` (7, 7): joint lower and upper limits, the largest joint step,
+    the home posture, the workspace's low and high corners (3 each, zero padded), then (pos_step, max_lead,
+    yaw_step, joint_step, jaw_step, damping, null_gain) and, in ``consts[5, 3]``, the jaw travel.
     """
+    qadr, cadr, jnt = ids[0], ids[1], ids[2]
+    tcp, grip = ids[0, 7], ids[1, 7]
+    low, high, max_dq, home = consts[0], consts[1], consts[2], consts[3]
+    ws_low, ws_high, gains = consts[4], consts[5], consts[6]
     pos_step, lead, yaw_step, joint_step = gains[0], gains[1], gains[2], gains[3]
-    jaw_step, damping, null_gain, travel = gains[4], gains[5], gains[6], gains[7]
+    jaw_step, damping, null_gain, travel = gains[4], gains[5], gains[6], consts[5, 3]
     jac = np.empty((6, 7))
     jjt = np.empty((6, 6))
     chol = np.empty((6, 6))

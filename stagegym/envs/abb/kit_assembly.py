@@ -33,6 +33,8 @@ NUT_GRASP_Z = NUT_HALF_H + 0.008  # jaw tips 2 mm above the nut's bottom
 POS_TOL, YAW_TOL = 0.02, 0.15
 SLOT_TOL = 0.025
 _SLOT3 = np.array([SLOT[0], SLOT[1], 0.0])
+_SLOT_LOCAL = tuple(_SLOT3.tolist())
+_HANDLE_LOCAL = tuple(HANDLE.tolist())
 
 
 class KitAssemblyEnv(AbbDeskEnv):
@@ -147,6 +149,9 @@ class KitAssemblyEnv(AbbDeskEnv):
         self._nut_dadr = self.model.joint("nut_free").dofadr[0]
         self._target_mocap = self.model.body("kit_target").mocapid[0]
         self._placed = False
+        d = self.data
+        self._target_sc = np.zeros(2)  # sin, cos of the target yaw, refreshed for every observation
+        self._obs_views = (d.xpos[self._tray], d.xquat[self._tray], d.xpos[self._nut], d.xquat[self._nut], d.mocap_pos[self._target_mocap], self._target_sc)
 
     def _reset_task(self, rng: np.random.Generator) -> None:
         side = rng.choice([-1.0, 1.0])
@@ -197,14 +202,10 @@ class KitAssemblyEnv(AbbDeskEnv):
         )
 
     def _task_obs_into(self, out: np.ndarray) -> None:
-        d = self.data
         yaw = self.target_yaw()
-        out[0:3] = d.xpos[self._tray]
-        out[3:7] = d.xquat[self._tray]
-        out[7:10] = d.xpos[self._nut]
-        out[10:14] = d.xquat[self._nut]
-        out[14:17] = d.mocap_pos[self._target_mocap]
-        out[17:19] = (math.sin(yaw), math.cos(yaw))
+        sc = self._target_sc
+        sc[0], sc[1] = math.sin(yaw), math.cos(yaw)
+        np.concatenate(self._obs_views, out=out)  # tray and nut poses, target (views bound once)
 
     def _task_extra_state(self) -> np.ndarray:
         return np.array([float(self._placed)])
@@ -224,7 +225,7 @@ class KitAssemblyEnv(AbbDeskEnv):
         return xy <= POS_TOL and yaw <= YAW_TOL and float(self.data.xpos[self._tray][2]) < 0.004
 
     def _slot_err(self) -> float:
-        sx, sy, _ = self.tray_point(_SLOT3).tolist()
+        sx, sy, _ = self._point_on(self._tray, _SLOT_LOCAL)
         nx, ny, _ = self.data.xpos[self._nut].tolist()
         return math.hypot(nx - sx, ny - sy)
 
@@ -254,29 +255,29 @@ class KitAssemblyEnv(AbbDeskEnv):
         if stage == 3:
             return self._grasped(self._nut_geoms) and self._nut_lift() >= 0.03
         d = self._nut_dadr
-        upright = abs(self.data.xmat[self._nut].reshape(3, 3)[2, 2]) > 0.98
+        upright = abs(float(self.data.xmat[self._nut][8])) > 0.98  # entry (2, 2) of the row-major rotation
         return (
             self._placed
             and not self._touching(self._pad_ids, self._nut_geoms)
             and self._touching(self._floor_geom, self._nut_geoms)
             and upright
-            and float(np.linalg.norm(self.data.qvel[d : d + 3])) < 0.02
+            and math.hypot(*self.data.qvel[d : d + 3].tolist()) < 0.02
             and self._slot_err() <= SLOT_TOL
             and self._tray_in_place()
         )
 
     def _stage_progress(self, stage: int) -> float:
-        tcp = self.arm.tcp_pos()
+        # float math: this runs every step
         if stage == 0:
-            return 1.0 - np.tanh(10.0 * np.linalg.norm(tcp - self.tray_point(HANDLE)))
+            return 1.0 - math.tanh(10.0 * math.dist(self._tcp(), self._point_on(self._tray, _HANDLE_LOCAL)))
         if stage == 1:
-            return float(self._grasped(self._tray_geoms)) * (1.0 - np.tanh(8.0 * self._tray_err()[0]))
+            return float(self._grasped(self._tray_geoms)) * (1.0 - math.tanh(8.0 * self._tray_err()[0]))
         if stage == 2:
-            target = self.nut_pos() + np.array([0.0, 0.0, 0.04])
-            return 1.0 - np.tanh(8.0 * np.linalg.norm(tcp - target))
+            nx, ny, nz = self.data.xpos[self._nut].tolist()
+            return 1.0 - math.tanh(8.0 * math.dist(self._tcp(), (nx, ny, nz + 0.04)))
         if stage == 3:
             return float(self._grasped(self._nut_geoms)) * min(self._nut_lift() / 0.03, 1.0)
-        return 1.0 - np.tanh(10.0 * (self._slot_err() + max(self._nut_lift() - FLOOR_H, 0.0)))
+        return 1.0 - math.tanh(10.0 * (self._slot_err() + max(self._nut_lift() - FLOOR_H, 0.0)))
 
     class Expert(ScriptedExpert):
         """Scripted Kit Assembly expert.

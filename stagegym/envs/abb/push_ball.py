@@ -89,6 +89,9 @@ class PushBallEnv(AbbDeskEnv):
         self._ball_dadr = self.model.joint("ball_x").dofadr[0]
         self._target_mocap = self.model.body("ball_target").mocapid[0]
         self._start = np.zeros(3)
+        self._frame = (1.0, 0.0, 0.0, 0.0)
+        d, v = self.data, self._ball_dadr
+        self._obs_views = (d.xpos[self._ball], d.qvel[v : v + 3], d.mocap_pos[self._target_mocap], self._start)
 
     def _reset_task(self, rng: np.random.Generator) -> None:
         ball_xy = np.array([rng.uniform(0.3, 0.36), rng.uniform(-0.08, 0.08)])
@@ -99,7 +102,8 @@ class PushBallEnv(AbbDeskEnv):
         q = self._ball_qadr
         self.data.qpos[q : q + 3] = [*ball_xy, 0.0]
         self.data.mocap_pos[self._target_mocap] = [*target_xy, 0.0]
-        self._start = np.array([*ball_xy, BALL_R])
+        self._start[:] = (*ball_xy, BALL_R)
+        self._frame = self._compute_push_frame()
 
     # ---------------------------------------------------------------- readings
     def ball_pos(self) -> np.ndarray:
@@ -124,17 +128,14 @@ class PushBallEnv(AbbDeskEnv):
         return np.concatenate([self.ball_pos(), self.ball_vel(), self.target_pos(), self._start])
 
     def _task_obs_into(self, out: np.ndarray) -> None:
-        d, v = self.data, self._ball_dadr
-        out[0:3] = d.xpos[self._ball]
-        out[3:6] = d.qvel[v : v + 3]
-        out[6:9] = d.mocap_pos[self._target_mocap]
-        out[9:12] = self._start
+        np.concatenate(self._obs_views, out=out)  # ball position and velocity, target, start (views bound once)
 
     def _task_extra_state(self) -> np.ndarray:
         return self._start.copy()
 
     def _set_task_extra_state(self, extra: np.ndarray) -> None:
-        self._start = np.array(extra[:3], dtype=np.float64)
+        self._start[:] = extra[:3]
+        self._frame = self._compute_push_frame()
 
     # ---------------------------------------------------------------- stages
     # These run every step (predicate and shaping): plain float math on Python floats, no small arrays.
@@ -148,7 +149,11 @@ class PushBallEnv(AbbDeskEnv):
         return self._ball_err() <= TARGET_TOL and math.hypot(*self.data.qvel[d : d + 3].tolist()) < 0.02
 
     def _push_frame(self) -> tuple[float, float, float, float]:
-        """The push line's unit vector (ux, uy) and the start pose's x, y (floats; see push_dir, start_pose)."""
+        """The push line's unit vector (ux, uy) and the start pose's x, y (floats; see push_dir, start_pose).
+        Fixed for an episode (start and target do not move): computed at reset and set_state."""
+        return self._frame
+
+    def _compute_push_frame(self) -> tuple[float, float, float, float]:
         tx, ty, _ = self.data.mocap_pos[self._target_mocap].tolist()
         sx, sy, _ = self._start.tolist()
         vx, vy = tx - sx, ty - sy

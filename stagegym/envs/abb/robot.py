@@ -111,24 +111,19 @@ class ArmController:
         #: row of its own array, :meth:`use_state_row`)
         self._target = np.zeros((1, 4))
         self._row = np.zeros(1, dtype=np.int64)
+        self._fingers = tuple(int(i) for i in self.h.finger_qpos)
         h = self.h
         jnt = np.array([model.joint(n).id for n in ARM_JOINTS], dtype=np.int64)
-        gains = (self.pos_step, self.max_lead, self.yaw_step, self.joint_step, self.jaw_step, self.damping, self.null_gain, FINGER_TRAVEL)
-        #: the kernels' arguments after the data arrays (see stagegym.envs.abb.kernels)
-        self.kernel_args = (
-            np.asarray(h.qpos, dtype=np.int64),
-            np.asarray(h.ctrl, dtype=np.int64),
-            jnt,
-            int(h.tcp),
-            int(h.gripper_ctrl),
-            np.asarray(h.low, dtype=np.float64),
-            np.asarray(h.high, dtype=np.float64),
-            np.asarray(self.max_dq, dtype=np.float64),
-            HOME_QPOS.astype(np.float64),
-            self.workspace_low.astype(np.float64),
-            self.workspace_high.astype(np.float64),
-            np.array(gains, dtype=np.float64),
-        )
+        ids = np.zeros((3, 8), dtype=np.int64)
+        ids[0, :7], ids[1, :7], ids[2, :7] = h.qpos, h.ctrl, jnt
+        ids[0, 7], ids[1, 7] = h.tcp, h.gripper_ctrl
+        consts = np.zeros((7, 7))
+        consts[0], consts[1], consts[2], consts[3] = h.low, h.high, self.max_dq, HOME_QPOS
+        consts[4, :3], consts[5, :3], consts[5, 3] = self.workspace_low, self.workspace_high, FINGER_TRAVEL
+        consts[6] = (self.pos_step, self.max_lead, self.yaw_step, self.joint_step, self.jaw_step, self.damping, self.null_gain)
+        #: the controller kernel's arguments after the data arrays (see stagegym.envs.abb.kernels.arm_apply)
+        self.kernel_args = (ids, consts)
+        self.ee = control == "ee"
         self.obs_args = (
             np.asarray(h.qpos, dtype=np.int64),
             np.asarray(h.dof, dtype=np.int64),
@@ -179,7 +174,8 @@ class ArmController:
         return math.atan2(m[3], m[0])
 
     def opening(self) -> float:
-        return float(self.data.qpos[self.h.finger_qpos].sum())
+        q, (left, right) = self.data.qpos, self._fingers
+        return float(q[left] + q[right])
 
     def arm_qpos(self) -> np.ndarray:
         return self.data.qpos[self.h.qpos].copy()
@@ -195,12 +191,13 @@ class ArmController:
     def apply(self, action: np.ndarray) -> None:
         """Turn a validated float64 action into the arm's 8 controls (one compiled call, ``arm_apply``)."""
         qpos, ctrl, site_xpos, site_xmat, xanchor, xaxis = self._data_rows
-        arm_apply(self._row, action[None], self.control == "ee", qpos, ctrl, site_xpos, site_xmat, xanchor, xaxis, self._target, *self.kernel_args)
+        ids, consts = self.kernel_args
+        arm_apply(self._row, action[None], self.ee, qpos, ctrl, site_xpos, site_xmat, xanchor, xaxis, self._target, ids, consts)
 
     def obs_into(self, out: np.ndarray) -> None:
         """The 24 arm terms of the state observation into ``out`` (a (1, n >= 24) float64 view)."""
         qpos, qvel, site_xpos, site_xmat = self._obs_rows
-        arm_obs(self._row, out, self.control == "ee", qpos, qvel, site_xpos, site_xmat, self._target, *self.obs_args)
+        arm_obs(self._row, out, self.ee, qpos, qvel, site_xpos, site_xmat, self._target, *self.obs_args)
 
     # ---------------------------------------------------------------- state
     def extra_state(self) -> np.ndarray:

@@ -25,6 +25,7 @@ HALF = CELL / 2
 #: cell centres of the T in the block frame: a bar of three along x and a stem towards +y
 T_CELLS = ((-CELL, 0.0), (0.0, 0.0), (CELL, 0.0), (0.0, CELL))
 STEM = np.array([0.0, CELL + 0.003, 0.0])  # where the jaws take the block (near the stem tip), closing along x
+_STEM = tuple(STEM.tolist())
 GRASP_Z = HALF + 0.006  # tool height above the desk when the jaws hold the stem
 LIFT = 0.04  # "picked up": block raised at least this much
 POS_TOL, YAW_TOL = 0.015, 0.12  # put down in place: within 1.5 cm and about 7 degrees
@@ -105,6 +106,9 @@ class TetrisEnv(AbbDeskEnv):
         self._block_dadr = self.model.joint("tetromino_free").dofadr[0]
         self._target_mocap = self.model.body("tetromino_target").mocapid[0]
         self._placed = False
+        d, v = self.data, self._block_dadr
+        self._target_sc = np.zeros(2)  # sin, cos of the target yaw, refreshed for every observation
+        self._obs_views = (d.xpos[self._block], d.xquat[self._block], d.qvel[v : v + 3], d.mocap_pos[self._target_mocap], self._target_sc)
 
     def _reset_task(self, rng: np.random.Generator) -> None:
         side = rng.choice([-1.0, 1.0])
@@ -148,13 +152,10 @@ class TetrisEnv(AbbDeskEnv):
         )
 
     def _task_obs_into(self, out: np.ndarray) -> None:
-        d, v = self.data, self._block_dadr
         yaw = self.target_yaw()
-        out[0:3] = d.xpos[self._block]
-        out[3:7] = d.xquat[self._block]
-        out[7:10] = d.qvel[v : v + 3]
-        out[10:13] = d.mocap_pos[self._target_mocap]
-        out[13:15] = (math.sin(yaw), math.cos(yaw))
+        sc = self._target_sc
+        sc[0], sc[1] = math.sin(yaw), math.cos(yaw)
+        np.concatenate(self._obs_views, out=out)  # block position, orientation, velocity, target (views bound once)
 
     def _task_extra_state(self) -> np.ndarray:
         return np.array([float(self._placed)])
@@ -190,20 +191,20 @@ class TetrisEnv(AbbDeskEnv):
             )
         # put down
         d = self._block_dadr
-        upright = self.data.xmat[self._block].reshape(3, 3)[2, 2] > 0.995
+        upright = float(self.data.xmat[self._block][8]) > 0.995  # entry (2, 2) of the row-major rotation
         return (
             self._placed
             and not self._touching(self._pad_ids, self._block_geoms)
             and upright
             and abs(self._lift()) < 0.004
-            and float(np.linalg.norm(self.data.qvel[d : d + 3])) < 0.02
+            and math.hypot(*self.data.qvel[d : d + 3].tolist()) < 0.02
             and self._xy_err() <= POS_TOL
             and _yaw_error(self.block_yaw(), self.target_yaw()) <= YAW_TOL
         )
 
     def _stage_progress(self, stage: int) -> float:
         if stage == 0:
-            return 1.0 - math.tanh(10.0 * math.dist(self.data.site_xpos[self.arm.h.tcp].tolist(), self.stem_pos().tolist()))
+            return 1.0 - math.tanh(10.0 * math.dist(self._tcp(), self._point_on(self._block, _STEM)))
         held = self._grasped(self._block_geoms)
         if stage == 1:
             return float(held) * min(self._lift() / LIFT, 1.0)
