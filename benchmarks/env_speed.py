@@ -10,7 +10,7 @@ cannot avoid. For each id in ``stagegym.env_ids()``:
   ``gym.make`` env (TimeLimit, OrderEnforcing, PassiveEnvChecker), against raw
   ``mujoco.mj_step(model, data, nstep=frame_skip)`` calls on the same model with a fresh
   ``MjData``, replaying the exact ``ctrl`` sequence (and episode starts) the env produced, so the
-  raw loop integrates the same trajectory (same contacts, same solver work). Goal: ratio >= 0.85.
+  raw loop integrates the same trajectory (same contacts, same solver work). Goal: ratio >= 0.9.
 * ``pixels64_make``: ``gym.make(id, obs_mode="pixels")`` (64x64 RGB) step rate against raw
   frames of the same renderer the env uses (``stagegym.sim.render.CameraRenderer(fast=True)``:
   same scene, camera and settings) on the states the env visited (restored untimed).
@@ -57,7 +57,7 @@ import numpy as np  # noqa: E402
 import stagegym  # noqa: E402  (registers the envs)
 
 STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION
-STATE_GOAL = 0.85
+STATE_GOAL = 0.9  # issue 13: the state env.step >= 0.9 of raw mj_step x frame_skip
 PIXEL_GOAL = 0.8
 PIXEL_MIN_RATE = 150.0
 PIXEL_SIZE = 64

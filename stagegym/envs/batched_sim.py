@@ -203,7 +203,7 @@ class BatchedSim:
                 phys.fetch(j, env.data)
                 env._tick += 1
                 c, u = env._track_step()
-                done = bool(env._stages_done.all())
+                done = env._stage == env._num_stages
                 if done or u:
                     env._needs_reset = True
                 completed[row], unstable[row], terminated[row] = c, u, done

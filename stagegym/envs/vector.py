@@ -350,7 +350,7 @@ class StageVectorEnv(VectorEnv):
     ) -> None:
         """The rest of :meth:`StageEnv.step` and of Gymnasium's ``TimeLimit`` for env ``i`` (``frame``: its
         camera images when already rendered)."""
-        terminated = bool(env._stages_done.all())
+        terminated = env._stage == env._num_stages
         if terminated or unstable:
             env._needs_reset = True
         reward = env_reward(env.reward_type, completed, previous, env._potential)
