@@ -32,7 +32,7 @@ _DIVERGENCE_WARNINGS = np.array(
     [int(mujoco.mjtWarning.mjWARN_BADQPOS), int(mujoco.mjtWarning.mjWARN_BADQVEL), int(mujoco.mjtWarning.mjWARN_BADQACC)]
 )
 _DIVERGENCE_INDICES: tuple[int, ...] = tuple(int(i) for i in _DIVERGENCE_WARNINGS)
-_DIVERGENCE_INDICES_ARRAY = _DIVERGENCE_WARNINGS.astype(np.int64)
+_DIVERGENCE_KINDS = _DIVERGENCE_WARNINGS.astype(np.int64)
 #: action dtypes that the compiled check takes (others go through the general path)
 _FAST_ACTION_DTYPES = (np.dtype(np.float32), np.dtype(np.float64))
 OBS_MODES: tuple[str, ...] = ("state", "pixels", "pixels+state")
@@ -153,7 +153,7 @@ class StageEnv(gym.Env, EzPickle, ABC):
         self.camera = camera
         self.render_mode = render_mode
         self.render_width, self.render_height = int(render_width), int(render_height)
-        self.reward_type = reward_type
+        self.reward_type = reward_type  # sets _sparse too
         self._init_kwargs: dict[str, Any] = {
             **self._family_kwargs(),
             "obs_mode": obs_mode,
@@ -300,7 +300,10 @@ class StageEnv(gym.Env, EzPickle, ABC):
         terminated = self._stage == self._num_stages
         if terminated or unstable:
             self._needs_reset = True
-        reward = env_reward(self.reward_type, completed, previous, self._potential)
+        if self._sparse:  # env_reward(), inlined
+            reward = 1.0 if completed >= 0 else 0.0
+        else:
+            reward = self._potential - previous
         obs = self._get_obs()
         if unstable or not self._obs_finite(obs):
             # a state that yields NaN/inf (or float32 overflow) cannot be continued from either
@@ -369,6 +372,18 @@ class StageEnv(gym.Env, EzPickle, ABC):
         self._render_renderer.close()
 
     # ------------------------------------------------------------------ ground truth and state
+    @property
+    def reward_type(self) -> str:
+        """The simulator's reward, ``"sparse"`` or ``"dense"`` (see :func:`env_reward`)."""
+        return self._reward_type
+
+    @reward_type.setter
+    def reward_type(self, kind: str) -> None:
+        if kind not in REWARD_TYPES:
+            raise ValueError(f"reward_type={kind!r} is not one of {REWARD_TYPES}.")
+        self._reward_type = kind
+        self._sparse = kind == "sparse"
+
     @property
     def stage(self) -> int:
         """Number of stages done, in order (== index of the stage being worked on)."""
@@ -566,7 +581,7 @@ class StageEnv(gym.Env, EzPickle, ABC):
 
     def _physics_diverged(self) -> bool:
         w, qpos, qvel, mocap, _ = self._data_views()
-        count, finite = divergence(w, _DIVERGENCE_INDICES_ARRAY, qpos, qvel, mocap)
+        count, finite = divergence(w, _DIVERGENCE_KINDS, qpos, qvel, mocap)
         diverged = count > self._divergence_seen
         self._divergence_seen = count
         return diverged or not finite

@@ -99,6 +99,7 @@ class AbbDeskEnv(StageEnv):
         self._pad_mask_left, self._pad_mask_right = self._mask(self._pad_ids[:1]), self._mask(self._pad_ids[1:])
         self._obs_buf = np.zeros(self._state_dim())
         self._obs_rows = self._obs_buf[None]
+        self._task_out = self._obs_buf[self.proprio_dim :]
         self._grasp_memo: tuple[int, np.ndarray | None, bool] = (-1, None, False)
         self._bind_task()
 
@@ -155,10 +156,9 @@ class AbbDeskEnv(StageEnv):
         self.arm.apply(action)
 
     def _state_obs(self) -> np.ndarray:
-        buf = self._obs_buf  # filled in place: this runs every step
-        self.arm.obs_into(self._obs_rows)
-        self._task_obs_into(buf[24:])
-        return buf.astype(np.float32)
+        self.arm.obs_into(self._obs_rows)  # the buffer is filled in place: this runs every step
+        self._task_obs_into(self._task_out)
+        return self._obs_buf.astype(np.float32)
 
     def _task_obs_into(self, out: np.ndarray) -> None:
         """Write the task's observation terms into ``out`` (a task may override this to skip the copies)."""

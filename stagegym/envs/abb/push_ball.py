@@ -90,6 +90,7 @@ class PushBallEnv(AbbDeskEnv):
         self._target_mocap = self.model.body("ball_target").mocapid[0]
         self._start = np.zeros(3)
         self._frame = (1.0, 0.0, 0.0, 0.0)
+        self._start_memo: tuple[int, float, float] = (-1, 0.0, 0.0)
         d, v = self.data, self._ball_dadr
         self._obs_views = (d.xpos[self._ball], d.qvel[v : v + 3], d.mocap_pos[self._target_mocap], self._start)
 
@@ -180,9 +181,17 @@ class PushBallEnv(AbbDeskEnv):
         _, _, px, py = self._push_frame()
         return math.sqrt((tx - px) ** 2 + (ty - py) ** 2 + (tz - PUSH_Z) ** 2)
 
+    def _start_terms(self) -> tuple[float, float]:
+        """(_moved(), _to_start_pose()) of the current physics state: stage 0's predicate and shaping both ask."""
+        memo = self._start_memo
+        if memo[0] != self._tick:
+            memo = self._start_memo = (self._tick, self._moved(), self._to_start_pose())
+        return memo[1], memo[2]
+
     def _stage_predicate(self, stage: int) -> bool:
         if stage == 0:
-            return self._moved() < 0.01 and self.arm.opening() < 0.01 and self._to_start_pose() <= START_TOL
+            moved, to_start = self._start_terms()
+            return moved < 0.01 and self.arm.opening() < 0.01 and to_start <= START_TOL
         if stage == 1:
             return self._ball_on_target() and self._tool_behind_ball()
         return self._ball_on_target() and float(self.data.site_xpos[self.arm.h.tcp][2]) >= RETRACT_Z
@@ -190,7 +199,8 @@ class PushBallEnv(AbbDeskEnv):
     def _stage_progress(self, stage: int) -> float:
         if stage == 0:
             # reaching the start pose counts only while the ball is still where it was
-            return (1.0 - math.tanh(8.0 * self._to_start_pose())) * max(0.0, 1.0 - self._moved() / 0.01)
+            moved, to_start = self._start_terms()
+            return (1.0 - math.tanh(8.0 * to_start)) * max(0.0, 1.0 - moved / 0.01)
         if stage == 1:
             tx, ty, _ = self.data.mocap_pos[self._target_mocap].tolist()
             sx, sy, _ = self._start.tolist()

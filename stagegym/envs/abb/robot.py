@@ -134,6 +134,12 @@ class ArmController:
         d = data
         self._data_rows = (d.qpos[None], d.ctrl[None], d.site_xpos[None], d.site_xmat[None], d.xanchor[None], d.xaxis[None])
         self._obs_rows = (d.qpos[None], d.qvel[None], d.site_xpos[None], d.site_xmat[None])
+        self._bind_args()
+
+    def _bind_args(self) -> None:
+        """The kernels' arguments after the action (or the output), made once: they all stay put."""
+        self._apply_args = (self.ee, *self._data_rows, self._target, *self.kernel_args)
+        self._obs_args = (self.ee, *self._obs_rows, self._target, *self.obs_args)
 
     @property
     def target_pos(self) -> np.ndarray:
@@ -156,6 +162,7 @@ class ArmController:
         """Keep the controller's memory in ``row`` (a (1, 4) view of a batch's array) from now on."""
         row[:] = self._target
         self._target = row
+        self._bind_args()
 
     @property
     def action_dim(self) -> int:
@@ -190,14 +197,11 @@ class ArmController:
 
     def apply(self, action: np.ndarray) -> None:
         """Turn a validated float64 action into the arm's 8 controls (one compiled call, ``arm_apply``)."""
-        qpos, ctrl, site_xpos, site_xmat, xanchor, xaxis = self._data_rows
-        ids, consts = self.kernel_args
-        arm_apply(self._row, action[None], self.ee, qpos, ctrl, site_xpos, site_xmat, xanchor, xaxis, self._target, ids, consts)
+        arm_apply(self._row, action[None], *self._apply_args)
 
     def obs_into(self, out: np.ndarray) -> None:
         """The 24 arm terms of the state observation into ``out`` (a (1, n >= 24) float64 view)."""
-        qpos, qvel, site_xpos, site_xmat = self._obs_rows
-        arm_obs(self._row, out, self.ee, qpos, qvel, site_xpos, site_xmat, self._target, *self.obs_args)
+        arm_obs(self._row, out, *self._obs_args)
 
     # ---------------------------------------------------------------- state
     def extra_state(self) -> np.ndarray:
