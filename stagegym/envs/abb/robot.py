@@ -90,6 +90,9 @@ class ArmController:
     home posture to use the 7th DoF. ``control="joint"``: ``[dq1..dq7, grip]``, joint target
     deltas of at most ``joint_step`` rad. In both, ``grip`` -1 opens the jaws fully and +1 closes.
     Joint targets respect the published joint ranges and speed limits.
+
+    The work of a step is one compiled call (``stagegym.envs.abb.kernels.arm_apply``). The gains below are
+    read when the controller is made (they become the kernel's arguments): change them on a subclass.
     """
 
     pos_step = 0.02
