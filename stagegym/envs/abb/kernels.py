@@ -58,6 +58,23 @@ def _chol_solve6(a: np.ndarray, b: np.ndarray, x: np.ndarray) -> None:
         x[i] = s / a[i, i]
 
 
+@njit(f"void(int64, int64, {_I1}, {_R3}, {_R3}, {_R3}, {_F2})", cache=True)
+def tool_jacobian(i: int, tcp: int, jnt: np.ndarray, site_xpos, xanchor, xaxis, jac: np.ndarray) -> None:
+    """The 6xn Jacobian of site ``tcp`` over the first n hinges of ``jnt`` in env row ``i`` into ``jac``: per joint,
+    linear ``axis x (site - anchor)`` over angular ``axis`` (``mj_jacSite``'s columns for those dofs)."""
+    px, py, pz = site_xpos[i, tcp, 0], site_xpos[i, tcp, 1], site_xpos[i, tcp, 2]
+    for k in range(jac.shape[1]):  # jnt may be longer (a padded row): the Jacobian's width decides
+        j = jnt[k]
+        ax, ay, az = xaxis[i, j, 0], xaxis[i, j, 1], xaxis[i, j, 2]
+        dx, dy, dz = px - xanchor[i, j, 0], py - xanchor[i, j, 1], pz - xanchor[i, j, 2]
+        jac[0, k] = ay * dz - az * dy
+        jac[1, k] = az * dx - ax * dz
+        jac[2, k] = ax * dy - ay * dx
+        jac[3, k] = ax
+        jac[4, k] = ay
+        jac[5, k] = az
+
+
 @njit(f"void({_I1}, {_R2}, boolean, {_R2}, {_F2}, {_R3}, {_R3}, {_R3}, {_R3}, {_F2}, int64[:, :], {_R2})", cache=True)
 def arm_apply(
     rows: np.ndarray,
@@ -109,18 +126,8 @@ def arm_apply(
                 step = min(max(t[k] + a[k] * pos_step - tool, -lead), lead)
                 t[k] = min(max(tool + step, ws_low[k]), ws_high[k])
             t[TYAW] = min(max(t[TYAW] + a[3] * yaw_step, -math.pi), math.pi)
-            # the tool Jacobian of the hinge chain: linear axis x (tool - anchor), angular axis
+            tool_jacobian(i, tcp, jnt, site_xpos, xanchor, xaxis, jac)
             px, py, pz = site_xpos[i, tcp, 0], site_xpos[i, tcp, 1], site_xpos[i, tcp, 2]
-            for k in range(7):
-                j = jnt[k]
-                ax, ay, az = xaxis[i, j, 0], xaxis[i, j, 1], xaxis[i, j, 2]
-                dx, dy, dz = px - xanchor[i, j, 0], py - xanchor[i, j, 1], pz - xanchor[i, j, 2]
-                jac[0, k] = ay * dz - az * dy
-                jac[1, k] = az * dx - ax * dz
-                jac[2, k] = ax * dy - ay * dx
-                jac[3, k] = ax
-                jac[4, k] = ay
-                jac[5, k] = az
             # position error, then the axis-angle rotation error towards the tool pointing down turned by
             # the target yaw (goal = Rz(yaw) @ diag(1, -1, -1)), read off the skew part of goal @ rot.T
             m = site_xmat[i, tcp]
