@@ -153,7 +153,7 @@ class StageEnv(gym.Env, EzPickle, ABC):
         self.camera = camera
         self.render_mode = render_mode
         self.render_width, self.render_height = int(render_width), int(render_height)
-        self.reward_type = reward_type  # sets _sparse too
+        self.reward_type = reward_type
         self._init_kwargs: dict[str, Any] = {
             **self._family_kwargs(),
             "obs_mode": obs_mode,
@@ -296,14 +296,8 @@ class StageEnv(gym.Env, EzPickle, ABC):
             raise RuntimeError(f"{self.task.env_id}: call reset() before step() (and again after an episode ends).")
         action = self._check_action(action)
         previous = self._potential
-        completed, unstable = self._advance(action)  # simulate(), inlined: this runs every step
-        terminated = self._stage == self._num_stages
-        if terminated or unstable:
-            self._needs_reset = True
-        if self._sparse:  # env_reward(), inlined
-            reward = 1.0 if completed >= 0 else 0.0
-        else:
-            reward = self._potential - previous
+        completed, unstable, terminated = self.simulate(action)
+        reward = env_reward(self.reward_type, completed, previous, self._potential)
         obs = self._get_obs()
         if unstable or not self._obs_finite(obs):
             # a state that yields NaN/inf (or float32 overflow) cannot be continued from either
@@ -372,18 +366,6 @@ class StageEnv(gym.Env, EzPickle, ABC):
         self._render_renderer.close()
 
     # ------------------------------------------------------------------ ground truth and state
-    @property
-    def reward_type(self) -> str:
-        """The simulator's reward, ``"sparse"`` or ``"dense"`` (see :func:`env_reward`)."""
-        return self._reward_type
-
-    @reward_type.setter
-    def reward_type(self, kind: str) -> None:
-        if kind not in REWARD_TYPES:
-            raise ValueError(f"reward_type={kind!r} is not one of {REWARD_TYPES}.")
-        self._reward_type = kind
-        self._sparse = kind == "sparse"
-
     @property
     def stage(self) -> int:
         """Number of stages done, in order (== index of the stage being worked on)."""
