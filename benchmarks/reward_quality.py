@@ -51,7 +51,7 @@ def main() -> None:
     ap.add_argument("--data-dir", type=Path, default=Path("runs/reward_quality_data"))
     ap.add_argument("--envs", default=",".join(ENVS))
     ap.add_argument("--features", default="hog,depth,cnn,tcn")
-    ap.add_argument("--classifiers", default="knn,svm,rf")
+    ap.add_argument("--classifiers", default="knn,svm,rf", help="classifiers of the plain cells ('' for none: only the --proprio cells)")
     ap.add_argument("--proprio", default="hog:rf,hog:svm", help="feature:classifier cells also fitted with proprio=True ('' for none)")
     ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                     help="a StageTerminalConfig field for every cell of this run (JSON value, else a string); repeatable, needs --label")
@@ -61,6 +61,8 @@ def main() -> None:
     options = parse_overrides(args.overrides)
     if options and not args.label:
         ap.error("--set needs --label: the table must say which rows carry the changed settings")
+    if options.get("proprio_head") and any(args.classifiers.split(",")):
+        ap.error("--set proprio_head=true applies to the --proprio cells only: add --classifiers ''")
 
     import torch
 
@@ -82,7 +84,7 @@ def main() -> None:
         train = load(_dataset(env, "train", args.data_dir))
         held = load(_dataset(env, "heldout", args.data_dir))
         ladder = None
-        cells = [(f, c, False) for f in args.features.split(",") for c in args.classifiers.split(",")]
+        cells = [(f, c, False) for f in args.features.split(",") for c in args.classifiers.split(",") if c]
         cells += [(*cell.split(":"), True) for cell in args.proprio.split(",") if cell]
         for feat, clf, proprio in cells:
                 if (env, feat, clf, proprio, args.label) in done:
@@ -104,11 +106,22 @@ def main() -> None:
 def parse_overrides(pairs: list[str]) -> dict:
     """``--set KEY=VALUE`` pairs as StageTerminalConfig fields (:func:`stagegym.config_flags.parse_set`); the
     cells' own fields are refused."""
+    from dataclasses import dataclass
+
     from stagegym.config_flags import parse_set
     from stagegym.wrappers.stage_terminal import StageTerminalConfig
 
+    @dataclass
+    class _CellOptions(StageTerminalConfig):
+        """Options checked as a --proprio cell would use them (proprio_head needs proprio, which the cell sets)."""
+
+        def __post_init__(self) -> None:
+            self.proprio = self.proprio or self.proprio_head is True
+            super().__post_init__()
+
+    _CellOptions.__name__ = _CellOptions.__qualname__ = "StageTerminalConfig"  # messages name the config the user knows
     try:
-        return parse_set(StageTerminalConfig, pairs, fixed=("feature", "classifier", "proprio"), fixed_why="feature, classifier and proprio are the cells")
+        return parse_set(_CellOptions, pairs, fixed=("feature", "classifier", "proprio"), fixed_why="feature, classifier and proprio are the cells")
     except ValueError as exc:
         raise SystemExit(str(exc)) from exc
 

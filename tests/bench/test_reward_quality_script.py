@@ -48,3 +48,10 @@ def test_labelled_rows_sit_beside_the_plain_ones(rq, tmp_path):
         "| Tetris | hog | svm | 75.0 | 0.90 | 1.00 | yes | 0.50 | 0.30 |",
         "| Tetris | hog, stage HMM 0.2 | svm | 80.0 | 0.90 | 1.00 | yes | 0.50 | 0.30 |",
     ]
+
+
+def test_proprio_head_is_checked_as_the_proprio_cells_use_it(rq):
+    # the --proprio cells set proprio=True themselves, so proprio_head passes the check there
+    assert rq.parse_overrides(["proprio_head=true"]) == {"proprio_head": True}
+    with pytest.raises(SystemExit, match="proprio_head=1 must be True or False"):
+        rq.parse_overrides(["proprio_head=1"])

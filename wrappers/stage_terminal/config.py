@@ -52,6 +52,12 @@ class StageTerminalConfig:
             leading terms of the state observation) to the visual features. Off in the paper's visual
             reward; on, it resolves what one frame cannot show (an arm back at its start pose after a
             failed push looks like one that has not begun). Needs ``obs_mode="pixels+state"``.
+        proprio_head: with ``proprio``, the stage probabilities are the normalised geometric mean of two
+            stage classifiers of the ``classifier`` kind, one on the visual features alone and one on the
+            robot's state terms alone, instead of one classifier on both side by side (the other heads
+            still read both). On Kit Assembly's held-out seeds, HOG + SVM went from 74.7 % stage accuracy
+            with one classifier to 86.5 % with two (benchmarks/reward_quality_kit.md). False (the default):
+            one classifier.
         stage_reward: ``expected`` or ``hard``; terminal_reward: ``hard`` or ``prob``.
         smoothing: window (frames) of the moving average of stage probabilities (1: none).
         monotone, hysteresis: stage-order logic (see the module docstring).
@@ -80,6 +86,7 @@ class StageTerminalConfig:
     gamma: float = 0.99
     progress_head: bool = True
     proprio: bool = False
+    proprio_head: bool = False
     stage_reward: str = "expected"
     terminal_reward: str = "hard"
     smoothing: int = 1
@@ -118,6 +125,10 @@ class StageTerminalConfig:
         if self.smoothing < 1 or self.hysteresis < 1:
             raise ValueError(f"smoothing and hysteresis must be >= 1, got {self.smoothing}, {self.hysteresis}")
         check_hmm(self.hmm_advance, self.hmm_floor)
+        if not isinstance(self.proprio_head, bool):
+            raise ValueError(f"proprio_head={self.proprio_head!r} must be True or False")
+        if self.proprio_head and not self.proprio:
+            raise ValueError("proprio_head=True fits a stage classifier on the robot's state terms; it needs proprio=True")
         if self.select_k is None:
             self.select_k = DEFAULT_SELECT_K.get(self.feature)
         if self.select_k == 0:

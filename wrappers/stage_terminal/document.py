@@ -19,7 +19,7 @@ from stagegym.wrappers.stage_terminal.config import MODEL_FORMAT, MODEL_VERSION,
 
 #: members of a model file besides model.json
 REQUIRED_MEMBERS = ("arrays.safetensors", "stage.skops")
-OPTIONAL_MEMBERS = ("terminal.skops", "progress.skops")
+OPTIONAL_MEMBERS = ("terminal.skops", "progress.skops", "proprio_stage.skops")
 #: more stages than this is not a task stagegym knows (the paper's tasks have 3 to 5)
 MAX_STAGES = 64
 

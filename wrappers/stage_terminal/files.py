@@ -65,6 +65,8 @@ def save_model(model: StageTerminalModel, path: str | Path) -> None:
         z.writestr("model.json", json.dumps(doc, indent=1))
         z.writestr("arrays.safetensors", blob)
         z.writestr("stage.skops", model.stage_head.to_bytes())
+        if model.proprio_stage_head is not None:
+            z.writestr("proprio_stage.skops", model.proprio_stage_head.to_bytes())
         if model.terminal_head is not None:
             z.writestr("terminal.skops", model.terminal_head.to_bytes())
         if model.progress_head is not None:
@@ -126,7 +128,13 @@ def load_model(cls: type[StageTerminalModel], path: str | Path) -> StageTerminal
         raise bad("perceptual.std must be positive")
     model.perceptual_mean, model.perceptual_std = arrays["perceptual.mean"], arrays["perceptual.std"]
     model.stage_head = ClassifierHead.from_bytes(config.classifier, raw["stage.skops"], s, str(path))
-    _check_estimator(model.stage_head.estimator, model.stage_head.classes, selected["stage"], range(s), "stage.skops", bad)
+    if config.proprio_head != ("proprio_stage.skops" in raw):
+        raise bad(f"config.proprio_head is {config.proprio_head} but the file {'lacks' if config.proprio_head else 'holds'} proprio_stage.skops")
+    visual_dim = selected["stage"] - (doc.meta.proprio_dim if config.proprio_head else 0)
+    _check_estimator(model.stage_head.estimator, model.stage_head.classes, visual_dim, range(s), "stage.skops", bad)
+    if config.proprio_head:
+        model.proprio_stage_head = ClassifierHead.from_bytes(config.classifier, raw["proprio_stage.skops"], s, str(path))
+        _check_estimator(model.proprio_stage_head.estimator, model.proprio_stage_head.classes, doc.meta.proprio_dim, range(s), "proprio_stage.skops", bad)
     model.terminal_constant = doc.terminal_constant
     siamese_arrays = {k.removeprefix("siamese."): v for k, v in arrays.items() if k.startswith("siamese.")}
     has_term = "terminal.skops" in raw
@@ -157,7 +165,7 @@ def load_model(cls: type[StageTerminalModel], path: str | Path) -> StageTerminal
 #: every array name a model file may hold, whole or by prefix
 _ARRAY_NAMES = ("perceptual.mean", "perceptual.std", "select_stage.kept", "select_stage.k", "select_terminal.kept", "select_terminal.k")
 _ARRAY_PREFIXES = ("feature.", "siamese.")
-SKOPS_MEMBERS = ("stage.skops", "terminal.skops", "progress.skops")
+SKOPS_MEMBERS = ("stage.skops", "terminal.skops", "progress.skops", "proprio_stage.skops")
 #: a feature row longer than this is not one stagegym computes (HOG of a 1024x1024 frame has ~580k)
 MAX_FEATURE_DIM = 2**22
 

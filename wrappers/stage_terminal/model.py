@@ -43,6 +43,8 @@ class StageTerminalModel(RewardModel):
         self.select_stage: ZScoreSelector | None = None
         self.select_terminal: ZScoreSelector | None = None
         self.stage_head: ClassifierHead | None = None
+        #: the stage classifier on the robot's state terms alone (``proprio_head``), else None
+        self.proprio_stage_head: ClassifierHead | None = None
         self.terminal_head: ClassifierHead | None = None
         self.progress_head: ProgressHead | None = None
         self.siamese: SiameseTerminal | None = None
@@ -131,8 +133,14 @@ class StageTerminalModel(RewardModel):
         if len(feats) != len(frames):
             raise ValueError(f"base_features has {len(feats)} rows for {len(frames)} frames")
         t1 = time.perf_counter()
-        xs = self._with_proprio(self._select(feats, y_stage, "stage"), frames.obs)
-        self.stage_head = ClassifierHead.fit(cfg.classifier, xs, y_stage, s, cfg)
+        visual = self._select(feats, y_stage, "stage")
+        xs = self._with_proprio(visual, frames.obs)
+        self.proprio_stage_head = None
+        if cfg.proprio_head:
+            self.stage_head = ClassifierHead.fit(cfg.classifier, visual, y_stage, s, cfg)
+            self.proprio_stage_head = ClassifierHead.fit(cfg.classifier, xs[:, visual.shape[1] :], y_stage, s, cfg)
+        else:
+            self.stage_head = ClassifierHead.fit(cfg.classifier, xs, y_stage, s, cfg)
         mean = np.zeros((s, xs.shape[1]))
         std = np.ones((s, xs.shape[1]))
         floor = 1e-3 * (xs.std(0) + 1e-6)
@@ -259,8 +267,16 @@ class StageTerminalModel(RewardModel):
         """What a head reads: the selected features, then the robot's state terms (``proprio``)."""
         return self._with_proprio(sel.transform(feats) if sel is not None else feats, obs)
 
+    def _stage_proba(self, feats: np.ndarray, obs: dict[str, np.ndarray]) -> np.ndarray:
+        """Stage probabilities: the stage classifier's, or with ``proprio_head`` the fused visual and state ones."""
+        if self.proprio_stage_head is None:
+            return self.stage_head.predict_proba(self._sel(feats, self.select_stage, obs))
+        visual = self.select_stage.transform(feats) if self.select_stage is not None else feats
+        state = self._with_proprio(visual[:, :0], obs)
+        return fuse_probabilities(self.stage_head.predict_proba(visual), self.proprio_stage_head.predict_proba(state))
+
     def _heads(self, feats: np.ndarray, obs: dict[str, np.ndarray], obs_or_stacks: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-        p_stage = self.stage_head.predict_proba(self._sel(feats, self.select_stage, obs))
+        p_stage = self._stage_proba(feats, obs)
         if self.terminal_constant is not None:
             p_term = np.full(len(feats), self.terminal_constant)
         elif self.siamese is not None:
@@ -326,7 +342,7 @@ class StageTerminalModel(RewardModel):
         if self.siamese is not None:
             idx = stack_indices(episodes, self.siamese.stack)
             p_term = np.concatenate([self.siamese.predict_proba(frames_obs["pixels"][idx[i : i + 256]])[:, 1] for i in range(0, len(idx), 256)])
-            p_stage = self.stage_head.predict_proba(self._sel(feats, self.select_stage, frames_obs))
+            p_stage = self._stage_proba(feats, frames_obs)
         else:
             p_stage, p_term = self._heads(feats, frames_obs, frames_obs)
         return {"p_stage": p_stage, "p_terminal": p_term, "features": self._sel(feats, self.select_stage, frames_obs)}
@@ -365,6 +381,16 @@ class StageTerminalModel(RewardModel):
         from stagegym.wrappers.stage_terminal.files import load_model
 
         return load_model(cls, path)
+
+
+#: added to each probability before fusing, so one classifier's zero does not veto a stage the other is sure of
+FUSE_EPS = 1e-3
+
+
+def fuse_probabilities(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The normalised geometric mean of two classifiers' probabilities ``(B, S)`` (each plus :data:`FUSE_EPS`)."""
+    g = np.sqrt((np.asarray(a, dtype=np.float64) + FUSE_EPS) * (np.asarray(b, dtype=np.float64) + FUSE_EPS))
+    return g / g.sum(axis=1, keepdims=True)
 
 
 def reward_state(filt: StageFilter, batch: int) -> RewardState:
