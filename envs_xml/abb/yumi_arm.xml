@@ -71,7 +71,7 @@
                       <geom name="gripper_body" type="box" size="0.024 0.036 0.04" pos="0 0 0.042" material="abb_dark" mass="0.2"/>
                       <geom name="gripper_rail" type="box" size="0.034 0.012 0.004" pos="0 0 0.0817" material="abb_grey" mass="0.02"/>
                       <site name="tcp" pos="0 0 0.125" size="0.004" rgba="1 0 0 0.5" group="3"/>
-                      <camera name="wrist_cam" pos="0 -0.055 0.03" xyaxes="-1 0 0 0 -0.5 0.866" fovy="75"/>
+                      <camera name="wrist_cam" pos="0 -0.055 0.03" xyaxes="-1 0 0 0 0.866 -0.5" fovy="75"/>
                       <body name="finger_left" pos="0 0 0.0837" gravcomp="1">
                         <joint name="finger_left_joint" class="finger" axis="1 0 0"/>
                         <geom name="finger_left_pad" class="finger" size="0.004 0.007 0.0275" pos="0.004 0 0.0275" mass="0.02"/>

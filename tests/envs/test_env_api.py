@@ -168,6 +168,16 @@ def test_model_elements_are_named_and_cameras_present(env_id):
     assert m.actuator_ctrllimited.all()
 
 
+def test_every_camera_sees_the_scene(env_id):
+    """No camera of a task looks into the void (the ABB wrist camera once faced away from the jaws: all black)."""
+    for cam in gym.make(env_id).unwrapped.task.cameras:
+        env = gym.make(env_id, obs_mode="pixels", camera=cam, width=32, height=32)
+        frame, _ = env.reset(seed=0)
+        gray = frame.astype(np.float64).mean(axis=2)
+        assert gray.mean() > 20 and gray.std() > 3, f"{env_id}: camera {cam!r} renders a blank frame (mean {gray.mean():.1f}, std {gray.std():.1f})"
+        env.close()
+
+
 @pytest.mark.parametrize("obs_mode,depth", [("state", False), ("pixels", False), ("pixels", True), ("pixels+state", True)])
 def test_observation_modes(env_id, obs_mode, depth):
     env = gym.make(env_id, obs_mode=obs_mode, depth=depth, width=48, height=40)
