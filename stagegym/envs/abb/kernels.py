@@ -20,14 +20,14 @@ import math
 import numpy as np
 from numba import njit
 
-#: slots of the per-env controller state row (``target``): the tool target position and yaw
-TX, TY, TZ, TYAW = 0, 1, 2, 3
+#: the slot of the target yaw in the per-env controller state row (``target``: x, y, z, yaw)
+TYAW = 3
 
 
 #: the kernels' signatures, declared so that each compiles once (at import, then from numba's on-disk cache)
 #: for every array layout: one-row views of an ``MjData`` and strided rows of a batch take the same code
 #: (the data a kernel only reads is declared read-only: a batch binds computed fields as read-only arrays)
-_I1, _F1, _F2 = "int64[:]", "float64[:]", "float64[:, :]"
+_I1, _F2 = "int64[:]", "float64[:, :]"
 _R2, _R3 = "Array(float64, 2, 'A', readonly=True)", "Array(float64, 3, 'A', readonly=True)"
 
 
