@@ -440,6 +440,7 @@ class StageVectorEnv(VectorEnv):
     def _infos(self, mask: np.ndarray) -> dict[str, Any]:
         """The ground truth as Gymnasium's vector envs batch it: an array per key, a ``_key`` mask beside it."""
         out: dict[str, Any] = {}
+        every = bool(mask.all())  # step() reports every env; reset() may report some
         for key, values in (
             ("stage", self._stage),
             ("stages_done", self._stages_done),
@@ -449,14 +450,15 @@ class StageVectorEnv(VectorEnv):
             ("sim_unstable", self._unstable),
         ):
             arr = values.copy()
-            if not mask.all():
+            if not every:
                 arr[~mask] = 0
             out[key] = arr
             out[f"_{key}"] = mask.copy()
-        for i in np.flatnonzero(mask).tolist():
-            extra = self._extra_info.get(i)
-            if extra:
-                out = self._add_info(out, extra, i)
+        if self._extra_info:
+            for i in np.flatnonzero(mask).tolist():
+                extra = self._extra_info.get(i)
+                if extra:
+                    out = self._add_info(out, extra, i)
         return out
 
     def _obs_copy(self) -> Any:
