@@ -33,7 +33,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import pickle
 import time
 from pathlib import Path
 
@@ -71,7 +70,7 @@ def aim_wrist_camera() -> None:
 
 def datasets(data_dir: Path, split: str, cams: list[str]) -> dict[str, tuple[list, list]]:
     """Per camera: (training episodes, ``split`` episodes + its ladder), recorded if missing."""
-    from stagegym.data import collect, load, read_seed_ranges
+    from stagegym.data import DatasetWriter, collect, load, read_seed_ranges
     from stagegym.wrappers.quality import noisy_expert_episodes
 
     out = {}
@@ -82,10 +81,13 @@ def datasets(data_dir: Path, split: str, cams: list[str]) -> dict[str, tuple[lis
         path = data_dir / f"{cam}_{split}.h5"
         if not path.exists():
             collect(ENV, 12, 12, path, seed=SEEDS[split], camera=CAMERAS[cam], exclude_seeds=read_seed_ranges(train), progress=False)
-        ladder = data_dir / f"{cam}_{split}_ladder.pkl"
+        ladder = data_dir / f"{cam}_{split}_ladder.h5"  # the project's dataset format: loading it runs no code
         if not ladder.exists():
-            ladder.write_bytes(pickle.dumps(noisy_expert_episodes(load(path), (0.3, 1.0), 3, avoid=load(train).seed_ranges)))
-        out[cam] = (list(load(train).episodes), list(load(path).episodes) + pickle.loads(ladder.read_bytes()))
+            held = load(path)
+            with DatasetWriter(ladder, held.meta) as writer:
+                for ep in noisy_expert_episodes(held, (0.3, 1.0), 3, avoid=load(train).seed_ranges):
+                    writer.write(ep)
+        out[cam] = (list(load(train).episodes), list(load(path).episodes) + list(load(ladder).episodes))
     first = out[cams[0]]
     for cam in cams[1:]:
         for part in (0, 1):
