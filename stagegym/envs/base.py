@@ -8,7 +8,6 @@ tasks subclass those to add props, randomisation, stage predicates and a scripte
 
 from __future__ import annotations
 
-import math
 from abc import ABC, abstractmethod
 from typing import Any, ClassVar, Literal, NamedTuple
 
@@ -20,21 +19,14 @@ from gymnasium import spaces
 from gymnasium.utils import EzPickle
 
 from stagegym.contracts import Expert
-from stagegym.sim.kernels import all_finite, clip_action, divergence
+from stagegym.envs.guards import DIVERGENCE_WARNINGS, action_bounds, check_action, obs_finite, safe_obs
+from stagegym.sim.kernels import divergence
 from stagegym.sim.render import CameraRenderer
 from stagegym.sim.state import get_physics_state, physics_state_size, set_physics_state
 from stagegym.spec import TaskSpec
 
 ObsMode = Literal["state", "pixels", "pixels+state"]
 RewardType = Literal["sparse", "dense"]
-#: MuJoCo warnings that mean the simulation blew up (MuJoCo resets the data when they fire)
-_DIVERGENCE_WARNINGS = np.array(
-    [int(mujoco.mjtWarning.mjWARN_BADQPOS), int(mujoco.mjtWarning.mjWARN_BADQVEL), int(mujoco.mjtWarning.mjWARN_BADQACC)]
-)
-_DIVERGENCE_INDICES: tuple[int, ...] = tuple(int(i) for i in _DIVERGENCE_WARNINGS)
-_DIVERGENCE_KINDS = _DIVERGENCE_WARNINGS.astype(np.int64)
-#: action dtypes that the compiled check takes (others go through the general path)
-_FAST_ACTION_DTYPES = (np.dtype(np.float32), np.dtype(np.float64))
 OBS_MODES: tuple[str, ...] = ("state", "pixels", "pixels+state")
 REWARD_TYPES: tuple[str, ...] = ("sparse", "dense")
 
@@ -181,10 +173,7 @@ class StageEnv(gym.Env, EzPickle, ABC):
         )
 
         self.action_space = self._make_action_space()
-        # the bounds the compiled action check clips to (float32 boxes; others take the general path)
-        f32 = self.action_space.dtype == np.float32
-        self._action_low = np.ascontiguousarray(self.action_space.low, dtype=np.float32) if f32 else None
-        self._action_high = np.ascontiguousarray(self.action_space.high, dtype=np.float32) if f32 else None
+        self._action_low, self._action_high = action_bounds(self.action_space)
         self.observation_space = self._make_observation_space()
 
         n = self.task.num_stages
@@ -500,37 +489,7 @@ class StageEnv(gym.Env, EzPickle, ABC):
 
     # ------------------------------------------------------------------ internals
     def _check_action(self, action: Any) -> np.ndarray:
-        space = self.action_space
-        if (
-            type(action) is np.ndarray
-            and action.shape == space.shape
-            and action.dtype in _FAST_ACTION_DTYPES
-            and self._action_low is not None
-        ):
-            arr, finite = clip_action(action, self._action_low, self._action_high)
-            if finite:  # the common case, one compiled call; errors take the path below
-                return arr
-        try:
-            arr = np.asarray(action)
-        except Exception as exc:  # noqa: BLE001
-            raise ValueError(f"{self.task.env_id}: action must be an array of shape {space.shape}; got {action!r}.") from exc
-        if arr.dtype.kind not in "fiu":
-            raise ValueError(
-                f"{self.task.env_id}: action must be a real-valued float array of shape {space.shape} "
-                f"(e.g. np.float32) in [{space.low.min():g}, {space.high.max():g}]; got dtype {arr.dtype}."
-            )
-        if arr.shape != space.shape:
-            raise ValueError(
-                f"{self.task.env_id}: action must have shape {space.shape} (see env.action_space); got shape {arr.shape}."
-            )
-        arr = arr.astype(np.float64)
-        bad = ~np.isfinite(arr)
-        if bad.any():
-            raise ValueError(
-                f"{self.task.env_id}: action contains NaN or inf at index {np.flatnonzero(bad).tolist()}; "
-                "actions must be finite (out-of-range finite values are clipped)."
-            )
-        return np.clip(arr, space.low, space.high)
+        return check_action(self.task.env_id, self.action_space, action, self._action_low, self._action_high)
 
     def _simulate(self) -> None:
         """Advance ``frame_skip`` physics steps, leaving positions, contacts and Jacobians current.
@@ -548,8 +507,8 @@ class StageEnv(gym.Env, EzPickle, ABC):
         mujoco.mj_step1(m, d)
 
     def _divergence_count(self) -> int:
-        w, _, _, _, _ = self._data_views()
-        return int(sum(int(w[i]) for i in _DIVERGENCE_INDICES))
+        w, qpos, qvel, mocap, _ = self._data_views()
+        return int(divergence(w, DIVERGENCE_WARNINGS, qpos, qvel, mocap)[0])
 
     def _data_views(self) -> tuple[Any, ...]:
         """Views of ``self.data`` read every step (warning counters, qpos, qvel, mocap_pos), made once:
@@ -563,35 +522,17 @@ class StageEnv(gym.Env, EzPickle, ABC):
 
     def _physics_diverged(self) -> bool:
         w, qpos, qvel, mocap, _ = self._data_views()
-        count, finite = divergence(w, _DIVERGENCE_KINDS, qpos, qvel, mocap)
+        count, finite = divergence(w, DIVERGENCE_WARNINGS, qpos, qvel, mocap)
         diverged = count > self._divergence_seen
         self._divergence_seen = count
         return diverged or not finite
 
     @staticmethod
     def _obs_finite(obs: Any) -> bool:
-        """Whether every float array of an observation is finite (uint8 pixels always are)."""
-        if type(obs) is np.ndarray and obs.dtype == np.float32 and obs.ndim == 1:
-            return all_finite(obs)  # a state observation: one compiled call
-        parts = obs.values() if isinstance(obs, dict) else (obs,)
-        return all(p.dtype.kind != "f" or bool(np.isfinite(p).all()) for p in parts)
+        return obs_finite(obs)
 
     def _safe_obs(self, obs: Any) -> Any:
-        """The observation of a diverged step made finite and put inside the observation space: NaN and
-        inf become 0 in the state and the far plane in depth. The episode ends on this step, so the
-        observation carries no information; it only has to be safe to store and to feed a network."""
-
-        def fix(arr: np.ndarray, space: spaces.Box, fill: float) -> np.ndarray:
-            if arr.dtype.kind != "f":
-                return arr
-            out = np.nan_to_num(arr, nan=fill, posinf=fill, neginf=fill)
-            return np.clip(out, space.low, space.high).astype(space.dtype)
-
-        space = self.observation_space
-        if isinstance(obs, dict):
-            fills = {"state": 0.0, "depth": self.max_depth}
-            return {k: fix(v, space[k], fills.get(k, 0.0)) for k, v in obs.items()}
-        return fix(obs, space, 0.0)
+        return safe_obs(obs, self.observation_space, self.max_depth)
 
     def _get_obs(self):
         if self.obs_mode == "state":
