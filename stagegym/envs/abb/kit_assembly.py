@@ -186,7 +186,7 @@ class KitAssemblyEnv(AbbDeskEnv):
 
     def tray_point(self, local: np.ndarray) -> np.ndarray:
         """World position of a point given in the tray frame."""
-        return self.data.xpos[self._tray] + self.data.xmat[self._tray].reshape(3, 3) @ local
+        return np.array(self._point_on(self._tray, tuple(np.asarray(local, dtype=np.float64).tolist())))
 
     def _task_obs(self) -> np.ndarray:
         yaw = self.target_yaw()

@@ -39,14 +39,6 @@ def attach_arm(scene: mujoco.MjSpec, pos: tuple[float, float, float] = (0.0, 0.0
     scene.attach(arm, prefix=PREFIX, frame=frame)
 
 
-def _index(ids: np.ndarray) -> slice | np.ndarray:
-    """A slice for consecutive ids (a view, no copy on read or write), else the ids themselves."""
-    ids = np.asarray(ids)
-    if len(ids) and np.array_equal(ids, np.arange(ids[0], ids[0] + len(ids))):
-        return slice(int(ids[0]), int(ids[0]) + len(ids))
-    return ids
-
-
 def yaw_rotation(yaw: float) -> np.ndarray:
     c, s = math.cos(yaw), math.sin(yaw)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])

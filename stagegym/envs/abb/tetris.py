@@ -136,7 +136,7 @@ class TetrisEnv(AbbDeskEnv):
 
     def stem_pos(self) -> np.ndarray:
         """World position of the stem cell's centre (where the jaws take the block)."""
-        return self.data.xpos[self._block] + self.data.xmat[self._block].reshape(3, 3) @ STEM
+        return np.array(self._point_on(self._block, _STEM))
 
     def _task_obs(self) -> np.ndarray:
         yaw = self.target_yaw()
