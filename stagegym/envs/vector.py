@@ -36,6 +36,7 @@ from stagegym.envs.base import StageEnv, env_reward
 from stagegym.envs.batched_sim import Shards
 from stagegym.envs.render_pool import RenderPool
 from stagegym.sim.batched import PhysicsShard
+from stagegym.sim.kernels import clip_actions
 
 
 #: the info keys every StageEnv reports (kept as arrays; a task's further keys go through ``_add_info``)
@@ -167,10 +168,18 @@ class StageVectorEnv(VectorEnv):
         self._autoreset = np.zeros(n, dtype=np.bool_)
         self._previous = np.zeros(n, dtype=np.float64)  # each env's potential before the step
         self._extra_info: dict[int, dict[str, Any]] = {}
+        #: the family reports the base class's info keys only, so a step writes them into the arrays directly
+        self._plain_info = type(first)._info is StageEnv._info
+        self._shard_envs = [self.envs[s] for s in self._slices]
+        self._all_ids = [np.arange(s.stop - s.start, dtype=np.int32) for s in self._slices]
+        dim = int(first._state_dim()) if self._state_in_obs else 0  # one state buffer per shard: shards may run on threads of their own
+        self._state_bufs = [np.empty((s.stop - s.start, dim), dtype=np.float32) for s in self._slices]
         self._started = False
         self._final: dict[int, tuple[Any, dict[str, Any]]] = {}
-        low, high = self.single_action_space.low, self.single_action_space.high
-        self._act_low, self._act_high = low.astype(np.float64), high.astype(np.float64)
+        space = self.single_action_space
+        self._act_low = np.ascontiguousarray(space.low, dtype=np.float32)
+        self._act_high = np.ascontiguousarray(space.high, dtype=np.float32)
+        self._act_buf = np.zeros((n, *space.shape), dtype=np.float64)  # the clipped actions of a step
         self.closed = False
 
     # ------------------------------------------------------------------ gymnasium API
@@ -303,36 +312,46 @@ class StageVectorEnv(VectorEnv):
     def _pre_shard(self, k: int, act: np.ndarray, resets: np.ndarray) -> np.ndarray:
         """Controls of shard ``k``'s stepping envs (those not reset on this step); their local ids."""
         s = self._slices[k]
-        ids = np.flatnonzero(~resets[s]).astype(np.int32)
+        r = resets[s]
+        if r.any():
+            ids = np.flatnonzero(~r).astype(np.int32)
+            a = act[s][ids]
+        else:  # every env of the shard steps (the common case): no index arrays to build
+            ids, a = self._all_ids[k], act[s]
         if len(ids):
-            envs = self.envs[s]
-            self._previous[s.start + ids] = [envs[j]._potential for j in ids.tolist()]
-            self._hooks[k].apply_actions(ids, act[s][ids])
+            envs, previous, base = self._shard_envs[k], self._previous, s.start
+            for j in ids.tolist():
+                previous[base + j] = envs[j]._potential
+            self._hooks[k].apply_actions(ids, a)
             self._hooks[k].push(ids)
         return ids
 
     def _post_shard(self, k: int, ids: np.ndarray, resets: np.ndarray) -> None:
         """After shard ``k``'s physics: each env's stage tracking, observation, reward and info; the resets."""
         s = self._slices[k]
-        shard, hooks, envs = self._shards[k], self._hooks[k], self.envs[s]
+        shard, hooks, envs = self._shards[k], self._hooks[k], self._shard_envs[k]
         if len(ids):
+            local = ids.tolist()
             tracked = []
-            for j in ids.tolist():
+            for j in local:
                 env = envs[j]
                 shard.fetch(j, env.data)
                 env._tick += 1
                 tracked.append(env._track_step())
             state_rows = None
             if self._state_in_obs:
-                state_rows = np.empty((len(ids), self.single_state_dim), dtype=np.float32)
+                state_rows = self._state_bufs[k][: len(local)]
                 hooks.state_obs(ids, state_rows)
             frames = self._render_frames(k, ids) if self._render is not None else {}
-            for row, (j, (completed, unstable)) in enumerate(zip(ids.tolist(), tracked)):
-                i = s.start + j
+            previous, base = self._previous, s.start
+            for row, j in enumerate(local):
+                completed, unstable = tracked[row]
+                i = base + j
                 state = None if state_rows is None else state_rows[row]
-                self._finish_one(i, envs[j], completed, unstable, float(self._previous[i]), state, frames.get(j))
-        for j in np.flatnonzero(resets[s]).tolist():
-            self._reset_one(k, s.start + j, None)
+                self._finish_one(i, envs[j], completed, unstable, float(previous[i]), state, frames.get(j))
+        if resets[s].any():
+            for j in np.flatnonzero(resets[s]).tolist():
+                self._reset_one(k, s.start + j, None)
 
     def _render_frames(self, k: int, ids: np.ndarray) -> dict[int, dict[str, np.ndarray]]:
         """The camera frames of shard ``k``'s envs ``ids`` (local ids), rendered by the render workers from
@@ -359,13 +378,21 @@ class StageVectorEnv(VectorEnv):
             unstable, env._needs_reset = True, True
             obs = env._safe_obs(obs)
         truncated = unstable or env._elapsed >= self.max_episode_steps
-        info = env._info(completed, unstable=unstable)
         if self.autoreset_mode == AutoresetMode.SAME_STEP and (terminated or truncated):
-            self._final[i] = (obs, info)
+            final = {key: np.array(v) for key, v in obs.items()} if isinstance(obs, dict) else np.array(obs)  # off the reused buffers
+            self._final[i] = (final, env._info(completed, unstable=unstable))
             self._reset_one(self._shard_of(i), i, None)
+        elif self._plain_info:  # the base class's info: its terms straight into the arrays, no dict between
+            self._write_obs(i, obs)
+            self._stage[i] = env._stage
+            self._stages_done[i] = env._stages_done
+            self._completed[i] = completed
+            self._success[i] = env._stage == env._num_stages
+            self._potential[i] = env._potential
+            self._unstable[i] = unstable
         else:
             self._write_obs(i, obs)
-            self._write_info(i, info)
+            self._write_info(i, env._info(completed, unstable=unstable))
         self._rewards[i] = reward
         self._terminated[i] = terminated
         self._truncated[i] = truncated
@@ -404,21 +431,27 @@ class StageVectorEnv(VectorEnv):
             raise RuntimeError("this StageVectorEnv is closed; make a new one.")
 
     def _check_actions(self, actions: Any, rows: np.ndarray) -> np.ndarray:
-        shape = (self.num_envs, *self.single_action_space.shape)
-        try:
-            arr = np.asarray(actions)
-        except Exception as exc:  # noqa: BLE001
-            raise ValueError(f"{self.task.env_id}: actions must be an array of shape {shape}; got {actions!r}.") from exc
+        """The actions as float64, clipped into the action box (one compiled pass, into a buffer reused every
+        step); a clear error for a wrong type, dtype or shape, or a non-finite action of an env in ``rows``."""
+        shape = self._act_buf.shape
+        arr = actions
+        if not isinstance(arr, np.ndarray):
+            try:
+                arr = np.asarray(actions)
+            except Exception as exc:  # noqa: BLE001
+                raise ValueError(f"{self.task.env_id}: actions must be an array of shape {shape}; got {actions!r}.") from exc
         if arr.dtype.kind not in "fiu":
             raise ValueError(f"{self.task.env_id}: actions must be a real-valued float array of shape {shape} (e.g. np.float32); got dtype {arr.dtype}.")
         if arr.shape != shape:
             raise ValueError(f"{self.task.env_id}: actions must have shape {shape} (num_envs x action dim, see env.action_space); got {arr.shape}.")
-        arr = arr.astype(np.float64)
-        bad = ~np.isfinite(arr[rows])
-        if bad.any():
-            env_i = np.flatnonzero(rows)[np.flatnonzero(bad.any(axis=1))].tolist()
+        if arr.dtype != np.float32 and arr.dtype != np.float64:
+            arr = arr.astype(np.float64)
+        bad = clip_actions(arr, self._act_low, self._act_high, rows, self._act_buf)
+        if bad >= 0:
+            finite = np.isfinite(arr)
+            env_i = [i for i in range(self.num_envs) if rows[i] and not finite[i].all()]
             raise ValueError(f"{self.task.env_id}: actions of envs {env_i} contain NaN or inf; actions must be finite (out-of-range values are clipped).")
-        return np.minimum(np.maximum(arr, self._act_low), self._act_high)
+        return self._act_buf
 
     def _write_obs(self, i: int, obs: Any) -> None:
         if isinstance(self._obs, dict):

@@ -89,3 +89,24 @@ def all_finite(x) -> bool:
         if not math.isfinite(v):
             return False
     return True
+
+
+@njit(
+    [
+        "int64(Array(float32, 2, 'A', readonly=True), float32[::1], float32[::1], Array(boolean, 1, 'A', readonly=True), float64[:, ::1])",
+        "int64(Array(float64, 2, 'A', readonly=True), float32[::1], float32[::1], Array(boolean, 1, 'A', readonly=True), float64[:, ::1])",
+    ],
+    cache=True,
+)
+def clip_actions(actions, low, high, rows, out):
+    """:func:`clip_action` for a batch: row ``i`` of ``actions`` as float64 clipped into ``[low, high]`` in
+    ``out[i]``; returns -1, or the first row of ``rows`` (the envs that act on this step) with an entry that
+    is not finite (its clipped row is then meaningless: the caller reports the bad rows)."""
+    bad = -1
+    for i in range(actions.shape[0]):
+        for k in range(actions.shape[1]):
+            v = np.float64(actions[i, k])
+            if bad < 0 and rows[i] and not math.isfinite(v):
+                bad = i
+            out[i, k] = min(max(v, np.float64(low[k])), np.float64(high[k]))
+    return bad
