@@ -36,8 +36,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-#: the agents of the quick grid; those whose module does not import are skipped with a note
-DEFAULT_AGENTS: tuple[str, ...] = ("expert", "random", "cem-sim", "ppo")
+#: the agents of the quick grid; those whose module does not import are skipped with a note. Its RL agent is
+#: ``td3-demos``, the one agent here with any success at the quick budget (PPO, SAC and TD3 from scratch: 0 %
+#: after 25 CPU minutes on Push a Ball, benchmarks/rl_pushball); at 4,096 steps its success is mostly that of
+#: the behaviour-cloned start it trains from (benchmarks/rl_learned: 42-58 %), so the quick grid shows how a
+#: reward steers the first updates, not what it teaches in a full budget
+DEFAULT_AGENTS: tuple[str, ...] = ("expert", "random", "cem-sim", "td3-demos")
 BACKENDS: tuple[str, ...] = ("local", "ray")
 #: keys an ``agent_overrides`` entry may set (they enter the run key, so resume stays exact)
 OVERRIDABLE: tuple[str, ...] = ("env_steps", "planner_iterations", "wall_time_s", "episodes", "extras")
@@ -119,7 +123,7 @@ class BenchConfig:
     bootstrap_reps: int = field(default=2000, metadata=_help("Bootstrap resamples for the report's confidence intervals."))
     env_kwargs: dict[str, Any] = field(default_factory=dict, metadata=_help("gym.make kwargs for every env (TOML only).", cli=False))
     agent_kwargs: dict[str, dict[str, Any]] = field(
-        default_factory=lambda: {"ppo": {"eval_freq": 1000, "eval_episodes": 2}},
+        default_factory=lambda: {"ppo": {"eval_freq": 1000, "eval_episodes": 2}, "td3-demos": {"eval_freq": 1000, "eval_episodes": 2}},
         metadata=_help("Constructor kwargs by agent name (TOML only); tables for dataclass-typed parameters become those dataclasses.", cli=False),
     )
     reward_kwargs: dict[str, dict[str, Any]] = field(
