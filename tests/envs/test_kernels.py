@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from stagegym.envs.abb.kernels import _chol_solve6, tool_jacobian
-from stagegym.sim.kernels import all_finite, clip_action, divergence, pinch, touching
+from stagegym.sim.kernels import all_finite, clip_action, clip_actions, divergence, pinch, touching
 
 
 @pytest.fixture(scope="module")
@@ -89,3 +89,21 @@ def test_clip_action_and_all_finite():
     _, finite = clip_action(np.array([0.0, np.nan, 0.0]), low, high)
     assert not finite
     assert all_finite(np.zeros(5, np.float32)) and not all_finite(np.array([0.0, np.inf], np.float32))
+
+
+def test_clip_actions_matches_the_single_env_clip_and_reports_the_first_bad_acting_row():
+    low, high = np.array([-1.0, -0.5], np.float32), np.array([1.0, 0.25], np.float32)
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-3, 3, size=(6, 2)).astype(np.float32)
+    out = np.zeros((6, 2))
+    assert clip_actions(actions, low, high, np.ones(6, bool), out) == -1
+    for row, action in zip(out, actions):
+        assert row.tolist() == clip_action(action, low, high)[0].tolist()  # bit for bit the single env's clip
+    actions[4, 1] = np.nan
+    actions[2, 0] = np.inf
+    rows = np.ones(6, bool)
+    assert clip_actions(actions.astype(np.float64), low, high, rows, out) == 2
+    rows[2] = False  # env 2 is reset on this step: its action is not used, so it is not an error
+    assert clip_actions(actions, low, high, rows, out) == 4
+    rows[4] = False
+    assert clip_actions(actions, low, high, rows, out) == -1
