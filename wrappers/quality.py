@@ -218,6 +218,11 @@ class QualityReport:
     kendall: float
     epic: float
     notes: list[str] = field(default_factory=list)
+    #: Kendall tau of the rungs' mean final predicted potential (what the reward believes an episode
+    #: reached) against their true progress: the ranking of the estimate itself, without the potential
+    #: form's per-step cost ``(1 - gamma) * Phi`` that the summed return carries (an episode that stops in a
+    #: late stage pays it every step until its time limit, so its return can fall below an idle one's)
+    kendall_potential: float = float("nan")
     #: the predicted potential of every episode by ladder rung (for plots; not in :meth:`summary`)
     traces: dict[str, list[np.ndarray]] = field(default_factory=dict, repr=False)
     #: the first held-out episode of each kind with the model's reward and stage estimate on it
@@ -236,7 +241,7 @@ class QualityReport:
             "stage_accuracy": self.stage_accuracy,
             "stage_accuracy_per_stage": dict(zip(self.stage_names, self.stage_accuracy_per_stage)),
             "confusion": self.confusion.tolist(), "voc": self.voc, "auroc": self.auroc, "auroc_min": self.auroc_min,
-            "expert_above_all": self.expert_above_all, "kendall": self.kendall, "epic": self.epic,
+            "expert_above_all": self.expert_above_all, "kendall": self.kendall, "kendall_potential": self.kendall_potential, "epic": self.epic,
             "returns": {k: [float(x) for x in v] for k, v in self.returns.items()}, "ladder": self.ladder, "notes": self.notes,
         }  # fmt: skip
 
@@ -260,9 +265,12 @@ class QualityReport:
             v = np.asarray(vals)
             auc = "-" if kind == "expert" else f(self.auroc.get(kind, float("nan")))
             lines.append(f"| {kind} | {v.size} | {v.mean():.3f} ({v.min():.3f}..{v.max():.3f}) | {auc} |")
-        lines += ["", "| policy | episodes | learned return | true progress |", "|---|---|---|---|"]
+        lines += ["", f"Kendall tau of the final predicted potential against true progress: {f(self.kendall_potential)}", ""]
+        lines += ["| policy | episodes | learned return | final predicted potential | true progress |", "|---|---|---|---|---|"]
         for rung in self.ladder:
-            lines.append(f"| {rung['policy']} | {rung['episodes']} | {rung['learned_return']:.3f} | {rung['true_progress']:.3f} |")
+            phi = rung.get("learned_final_potential")
+            phi_s = "n/a" if phi is None else f"{phi:.3f}"
+            lines.append(f"| {rung['policy']} | {rung['episodes']} | {rung['learned_return']:.3f} | {phi_s} | {rung['true_progress']:.3f} |")
         lines += [f"- {n}" for n in self.notes]
         return "\n".join(lines).strip() + "\n"
 
@@ -316,16 +324,20 @@ def evaluate(model: RewardModel, dataset: Any, *, extra: Sequence[Any] = (), tra
         above = bool(min(expert) > max(max(v) for v in failing.values()))
 
     # the policy ladder: learned return vs true progress, per policy
-    groups: dict[str, list[tuple[float, float]]] = {}
+    groups: dict[str, list[tuple[float, float, float]]] = {}
     for ep, o in zip(episodes, outs):
         true_progress = float(min(int(ep.stage[-1]), num_stages) / num_stages)
-        groups.setdefault(policy_label(ep), []).append((float(o.reward[1:].sum()), true_progress))
+        final_phi = float(o.potential[-1]) if o.potential is not None and len(o.potential) else float("nan")
+        groups.setdefault(policy_label(ep), []).append((float(o.reward[1:].sum()), final_phi, true_progress))
     ladder = [
-        {"policy": p, "episodes": len(v), "learned_return": float(np.mean([a for a, _ in v])), "true_progress": float(np.mean([b for _, b in v]))}
+        {"policy": p, "episodes": len(v), "learned_return": float(np.mean([a for a, _, _ in v])),
+         "learned_final_potential": float(np.mean([b for _, b, _ in v])), "true_progress": float(np.mean([c for _, _, c in v]))}
         for p, v in groups.items()
-    ]
+    ]  # fmt: skip
     ladder.sort(key=lambda r: -r["true_progress"])
     tau = kendall_tau([r["learned_return"] for r in ladder], [r["true_progress"] for r in ladder])
+    phis = [r["learned_final_potential"] for r in ladder]
+    tau_phi = float("nan") if any(np.isnan(phis)) else kendall_tau(phis, [r["true_progress"] for r in ladder])
 
     # EPIC between the model's potential and the simulator's (where both are known)
     epic = float("nan")
@@ -343,7 +355,7 @@ def evaluate(model: RewardModel, dataset: Any, *, extra: Sequence[Any] = (), tra
     return QualityReport(
         env_id=dataset.meta.env_id, stage_names=names, frames=int(sum(ep.num_frames for ep in episodes)), episodes=len(episodes),
         stage_accuracy=acc, stage_accuracy_per_stage=per, confusion=conf, voc=voc_mean, voc_per_episode=[float(v) for v in vocs],
-        returns=returns, auroc=aucs, expert_above_all=above, ladder=ladder, kendall=tau, epic=epic, notes=notes, traces=traces,
+        returns=returns, auroc=aucs, expert_above_all=above, ladder=ladder, kendall=tau, kendall_potential=tau_phi, epic=epic, notes=notes, traces=traces,
         examples=kind_examples(dataset.episodes, outs[: len(dataset.episodes)]),
     )  # fmt: skip
 

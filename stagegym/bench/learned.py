@@ -169,13 +169,13 @@ def quality_rows(prepared: dict[tuple[str, str], LearnedReward]) -> tuple[list[s
             return "n/a"
         return f"{100 * x:.1f}" if pct else f"{x:.2f}"
 
-    header = ["Env", "Reward", "Stage acc %", "VOC", "AUROC", "Expert > all", "Kendall", "EPIC", "Episodes"]
+    header = ["Env", "Reward", "Stage acc %", "VOC", "AUROC", "Expert > all", "Kendall", "Kendall Φ", "EPIC", "Episodes"]
     rows = []
     for (env, reward), p in prepared.items():
         q = p.quality
         above = {True: "yes", False: "no", None: "n/a"}[q.get("expert_above_all")]
         rows.append([env.split("/")[-1].removesuffix("-v0"), reward, f(q["stage_accuracy"], True), f(q["voc"]), f(q["auroc_min"]), above,
-                     f(q["kendall"]), f(q["epic"]), str(q["episodes"])])  # fmt: skip
+                     f(q["kendall"]), f(q.get("kendall_potential")), f(q["epic"]), str(q["episodes"])])  # fmt: skip
     return header, rows
 
 

@@ -45,7 +45,9 @@ QUALITY_NOTE = (
     "with `stagegym.wrappers.quality`: stage accuracy of its live stage estimate per frame; VOC, Spearman's rho of its "
     "potential with time on expert episodes; AUROC of the episode return, expert vs each failing kind (the worst kind "
     "shown); whether every expert episode out-earns every failing one; Kendall's tau of return vs true progress over a "
-    "ladder of policies (experts with growing noise, mistakes, random); EPIC distance of its potential to the "
+    "ladder of policies (experts with growing noise, mistakes, random), and (Kendall Φ) of the final predicted potential "
+    "vs true progress over the same ladder: the estimate's own ranking, without the per-step cost (1 - gamma) Phi that a "
+    "summed potential-form return charges an episode stopped in a late stage until its time limit; EPIC distance of its potential to the "
     "simulator's (0 = same up to shaping and scale). `stagegym rewards eval MODEL --data HELDOUT.h5` gives the details."
 )
 

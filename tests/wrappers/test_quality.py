@@ -20,6 +20,7 @@ from stagegym.wrappers.quality import (
     epic_distance,
     evaluate,
     kendall_tau,
+    policy_label,
     score_episodes,
     state_reward_epic,
     voc,
@@ -140,6 +141,14 @@ def test_potential_form_pays_every_expert_more_than_every_failure(model, heldout
     assert rep.confusion.sum() == rep.frames == sum(ep.num_frames for ep in ds.episodes)
     assert rep.stage_accuracy == pytest.approx(np.trace(rep.confusion) / rep.frames)
     assert 0.5 < rep.voc <= 1.0 and 0.0 <= rep.epic < 0.8
+    # each rung's final predicted potential is the mean over its episodes of the potential's last value
+    outs = score_episodes(model, list(ds.episodes))
+    for rung in rep.ladder:
+        last = [o.potential[-1] for ep, o in zip(ds.episodes, outs) if policy_label(ep) == rung["policy"]]
+        assert rung["episodes"] == len(last) and rung["learned_final_potential"] == pytest.approx(np.mean(last))
+    phis = [r["learned_final_potential"] for r in rep.ladder]
+    assert rep.kendall_potential == pytest.approx(kendall_tau(phis, [r["true_progress"] for r in rep.ladder]))
+    assert rep.summary()["kendall_potential"] == rep.kendall_potential and "final predicted potential" in rep.markdown()
     # the paper's cumulative form on the same episodes pays the failures more (why it is not the default)
     model.set_options(reward="cumulative")
     try:
