@@ -127,9 +127,11 @@ class BenchConfig:
         metadata=_help("Constructor kwargs by agent name (TOML only); tables for dataclass-typed parameters become those dataclasses.", cli=False),
     )
     reward_kwargs: dict[str, dict[str, Any]] = field(
-        # the bench fits stage-terminal with the robot's own state beside the image (held-out stage accuracy
-        # 0.91 vs 0.67 on Push a Ball, benchmarks/reward_quality.md); the paper's visual-only reward: proprio = false
-        default_factory=lambda: {"stage-terminal": {"fit": {"proprio": True}}},
+        # the bench fits stage-terminal with the robot's own state (held-out stage accuracy 0.91 vs 0.67 on Push a
+        # Ball, benchmarks/reward_quality.md) in a classifier of its own fused with the image's (proprio_head: the
+        # bench's own held-out sets, 2026-12-17, 75.3 -> 91.0 % on Tetris, 75.0 -> 87.6 % on Kit Assembly, 92.3 ->
+        # 92.4 % on Push a Ball); the paper's visual-only reward: proprio = false, proprio_head = false
+        default_factory=lambda: {"stage-terminal": {"fit": {"proprio": True, "proprio_head": True}}},
         metadata=_help(
             "Reward plugin kwargs by reward name (TOML only), e.g. [reward_kwargs.stage-terminal] model_path = ...; a learned "
             "reward without model_path is fitted by the bench, with the config in [reward_kwargs.<name>.fit] (e.g. feature = \"depth\").",

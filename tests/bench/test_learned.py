@@ -84,7 +84,7 @@ def test_skip_leaves_agent_reward_pairs_out_and_the_quick_grid_has_the_learned_r
 
     quick = BenchConfig()
     assert quick.reward == ["sparse", "dense", "stage-terminal"] and quick.skip == ["cem-sim@stage-terminal"]
-    assert quick.reward_kwargs["stage-terminal"]["fit"] == {"proprio": True}
+    assert quick.reward_kwargs["stage-terminal"]["fit"] == {"proprio": True, "proprio_head": True}
     cfg = make_config(env=["PushBall"], reward=["dense", "stage-terminal"], agent=["cem-sim", "random"], seeds=[0, 1], out=tmp_path / "r.jsonl")
     pairs = {(s.agent, s.reward) for s in expand(cfg)}
     assert pairs == {("cem-sim", "dense"), ("random", "dense"), ("random", "stage-terminal")}
