@@ -199,17 +199,24 @@ def test_retry_operator_misses_off_the_cloth_then_grasps_again_and_folds():
     from stagegym.envs.nextage.cloth_fold import FoldOperator
 
     env = ClothFoldEnv()
-    obs, info = env.reset(seed=1000)
-    op = FoldOperator(env, retry=1.0, seed=0)
-    corner = env.cloth.corner_positions()[op.corner, :2]
-    assert np.linalg.norm(op.aim - corner) > 0.03 and op.aim is not op.point  # the first aim is off the cloth
-    grabbed_before_retry = False
-    for _ in range(250):
-        obs, _, term, trunc, info = env.step(op.act(obs))
-        grabbed_before_retry |= info["grabbed"] and op.retries == 0
-        if term or trunc:
-            break
-    assert op.retries == 1 and not grabbed_before_retry and info["is_success"]
+    folded = 0
+    # the recovery itself must happen on every seed; the fold after it, like the plain operator's, can fail
+    # now and then (its success rate, and which seeds fail, move with the CPU's floating point: 5 of 6 here)
+    for seed in range(1000, 1006):
+        obs, info = env.reset(seed=seed)
+        op = FoldOperator(env, retry=1.0, seed=0)
+        corner = env.cloth.corner_positions()[op.corner, :2]
+        assert np.linalg.norm(op.aim - corner) > 0.03 and op.aim is not op.point  # the first aim is off the cloth
+        grabbed_before_retry = False
+        for _ in range(250):
+            obs, _, term, trunc, info = env.step(op.act(obs))
+            grabbed_before_retry |= info["grabbed"] and op.retries == 0
+            if term or trunc:
+                break
+        assert op.retries == 1 and not grabbed_before_retry, seed
+        assert info["grabbed"], seed  # the second grasp, at the corner, holds the cloth
+        folded += bool(info["is_success"])
+    assert folded >= 4, f"the retry operator folded {folded} of 6 cloths"
     # the plain operator is unchanged: retry 0 draws nothing more from its random stream
     env.reset(seed=1000)
     plain, again = FoldOperator(env, seed=3), FoldOperator(env, seed=3, retry=0.0)

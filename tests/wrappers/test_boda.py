@@ -25,7 +25,7 @@ from tests.wrappers.test_stage_terminal import ScrambleInfo
 
 torch.set_num_threads(1)
 ENV = "stagegym/PushBall-v0"
-TINY = {"classifier_steps": 60, "action_steps": 80, "change_steps": 80, "batch": 16, "spans": 2, "dim": 8}
+TINY = {"classifier_steps": 60, "action_steps": 80, "change_steps": 160, "batch": 16, "spans": 2, "dim": 8}
 
 
 @pytest.fixture(scope="module")
