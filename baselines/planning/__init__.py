@@ -10,7 +10,7 @@
 
 from stagegym.baselines.planning.config import CEMConfig, StageLoopConfig
 from stagegym.baselines.planning.search import SearchResult, cem_search, sample_sequences, to_actions
-from stagegym.baselines.planning.sim import UNSTABLE_SCORE, CEMAgent, CEMPlanner, PlanResult, default_hold_dims, make_scratch_env
+from stagegym.baselines.planning.sim import UNSTABLE_SCORE, CEMAgent, CEMBCAgent, CEMPlanner, PlanResult, default_hold_dims, make_scratch_env
 from stagegym.baselines.planning.stage_loop import (
     Judge,
     OracleStageReward,
@@ -24,6 +24,7 @@ from stagegym.baselines.planning.stage_loop import (
 __all__ = [
     "UNSTABLE_SCORE",
     "CEMAgent",
+    "CEMBCAgent",
     "CEMConfig",
     "CEMPlanner",
     "Judge",

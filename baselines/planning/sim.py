@@ -39,6 +39,13 @@ How it plans (:class:`CEMPlanner`):
   with and without planning in between (tested for every learned plugin). With ``scoring="terminal"``
   only the candidate's last observation is scored, from the live reward state.
 
+* A policy prior (``prior=``, the ``cem-bc`` agent's behaviour clone): a candidate is then a sequence
+  of *residuals* added to the prior's action at every step of its rollout, ``a_t = clip(prior(s_t) +
+  delta_t)``, with ``s_t`` the scratch env's state observation (:meth:`StageEnv.observe_state`). The mean
+  starts at zero (the prior's own rollout is always candidate 0) and shifted plans are padded with zeros,
+  so where the reward says nothing the planner follows the prior. The executed actions are the best
+  candidate's applied actions, replayed from the same state: the real env gets exactly what was scored.
+
 Why not ``mujoco.rollout``: the controller (damped-least-squares IK on the current Jacobian) runs
 in Python on every control step, so the physics can not be rolled out open-loop in C over a whole
 horizon; the candidates are stepped one after another on one scratch ``MjData``.
@@ -57,13 +64,14 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
+from collections.abc import Callable
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
 from stagegym.baselines.planning.config import CEMConfig, RewardFn
-from stagegym.baselines.planning.search import cem_search
+from stagegym.baselines.planning.search import cem_search, to_actions
 from stagegym.baselines.planning.stage_loop import Judge, StageLoop, StageReward, oracle_judge, oracle_stage_reward
 from stagegym.contracts import Agent, Budget, EnvFactory, Policy, RewardModel, tile_state
 from stagegym.envs.base import StageEnv, env_reward
@@ -72,6 +80,8 @@ from stagegym.wrappers.base import EnvReward, LearnedReward, find_reward_wrapper
 
 #: the score a diverged candidate gets: below any real score, so it is chosen only if all diverge
 UNSTABLE_SCORE = -1e6
+#: a policy prior of the planner: a state observation (float32) -> an action (see the module docstring)
+Prior = Callable[[np.ndarray], np.ndarray]
 
 
 def make_scratch_env(env: gym.Env, overrides: dict[str, Any] | None = None) -> StageEnv:
@@ -134,6 +144,8 @@ class CEMPlanner:
         config: planner settings.
         stage_reward: the stage classifier of the stage-wise loop (default: the oracle).
         judge: the stage judge of the stage-wise loop (default: the oracle, ``info["stage"]``).
+        prior: a policy prior (state observation -> action): candidates are residuals around its
+            closed-loop actions (see the module docstring); needs ``threads=1``.
     """
 
     def __init__(
@@ -143,9 +155,13 @@ class CEMPlanner:
         *,
         stage_reward: StageReward | None = None,
         judge: Judge | None = None,
+        prior: Prior | None = None,
     ) -> None:
         self.config = config = config if config is not None else CEMConfig()
         config.validate()
+        if prior is not None and config.threads != 1:
+            raise ValueError("a CEM policy prior steps candidates one after another: set CEMConfig.threads=1.")
+        self.prior = prior
         self.env = env
         self.base: StageEnv = env.unwrapped
         self.scratch = make_scratch_env(env, config.scratch_kwargs)
@@ -256,18 +272,33 @@ class CEMPlanner:
             return scores
 
         mean0 = self._mean if cfg.warm_start else np.zeros_like(self._mean)
-        search = cem_search(
-            score, mean0, cfg, self.rng, self.low, self.high, self._prev_best if cfg.warm_start else None, self.hold_dims
-        )
+        hold = () if self.prior is not None else self.hold_dims  # a residual's "hold" is zero: follow the prior
+        search = cem_search(score, mean0, cfg, self.rng, self.low, self.high, self._prev_best if cfg.warm_start else None, hold)
         self._mean, self._prev_best = search.next_mean, search.next_best
+        actions = search.actions if self.prior is None else self._prior_actions(root, search.actions)
         seconds = time.perf_counter() - t0
         self.stats["plans"] += 1
         self.stats["rollout_steps"] += steps
         self.stats["plan_seconds"] += seconds
-        self.last_plan = PlanResult(
-            search.actions, search.best, search.best_score, search.mean, search.scores_per_iteration, steps, seconds
-        )
+        self.last_plan = PlanResult(actions, search.best, search.best_score, search.mean, search.scores_per_iteration, steps, seconds)
         return self.last_plan
+
+    def _with_prior(self, env: StageEnv, residual: np.ndarray) -> np.ndarray:
+        """The action a residual stands for in ``env``'s current state: the prior's action plus it, clipped."""
+        return to_actions(np.asarray(self.prior(env.observe_state()), dtype=np.float64) + residual, self.low, self.high)
+
+    def _prior_actions(self, root: np.ndarray, residuals: np.ndarray) -> np.ndarray:
+        """The actions a residual sequence applies from ``root`` (as scored; it stops where the episode would)."""
+        env = self.scratch
+        env.set_state(root)
+        out = []
+        for r in residuals:
+            a = self._with_prior(env, r)
+            out.append(a)
+            _, unstable, terminated = env.simulate(a)
+            if unstable or terminated:
+                break
+        return np.array(out)
 
     # ------------------------------------------------------------------ scoring
     def score(self, root: np.ndarray, candidates: np.ndarray, *, reward_stage: int | None = None) -> tuple[np.ndarray, int]:
@@ -329,10 +360,11 @@ class CEMPlanner:
                 seq = candidates[i]
                 for t in range(H):
                     obs = info = None
+                    a = seq[t] if self.prior is None else self._with_prior(env, seq[t])
                     if lean:
-                        completed, unstable, terminated = env.simulate(seq[t])
+                        completed, unstable, terminated = env.simulate(a)
                     else:
-                        obs, _, terminated, unstable, info = env.step(seq[t])
+                        obs, _, terminated, unstable, info = env.step(a)
                         completed = info["stage_completed"]
                     steps += 1
                     if not self._score_step(ctx, i, env, t, completed, unstable, terminated, obs, info):
@@ -448,3 +480,43 @@ class CEMAgent(Agent):
 
     def policy(self, env: gym.Env) -> Policy:
         return CEMPlanner(env, self.config, stage_reward=self.stage_reward, judge=self.judge)
+
+
+class CEMBCAgent(CEMAgent):
+    """MPC-CEM on the simulator around a behaviour clone: candidates are residuals added to the clone's
+    closed-loop actions (the planner's ``prior``), scored by the run's reward like ``cem-sim``.
+
+    ``learn`` fits the clone (:class:`~stagegym.baselines.bc.BCAgent`: ``demos`` expert demonstrations,
+    the Budget's ``extras["demos"]`` if given, from seed ``100_000 + 1000 * seed`` as BC's own run) and
+    records the planner's iterations and seed. Why: a planner that searches open-loop sequences from
+    scratch finds frames a learned reward over-rates (states no demonstration shows); one that stays near
+    the demonstrated motion asks the reward only about states like the ones it was fitted on.
+    """
+
+    name = "cem-bc"
+    cost = 3
+    doc = "CEM on the simulator around a behaviour clone (residual actions)"
+
+    #: the planner's defaults for residual search: a narrower sampling std than cem-sim's 0.5
+    DEFAULT_CONFIG = CEMConfig(population=16, elites=4, iterations=2, horizon=10, replan_every=3, init_std=0.25, scoring="terminal")
+
+    def __init__(self, config: CEMConfig | None = None, *, demos: int = 10, noise: float = 0.1, epochs: int = 60) -> None:
+        super().__init__(replace(self.DEFAULT_CONFIG) if config is None else config)
+        self.demos, self.noise, self.epochs = int(demos), float(noise), int(epochs)
+        self.clone = None
+
+    def learn(self, make_env: EnvFactory, *, budget: Budget, seed: int, log_dir: Path | None = None) -> None:
+        from stagegym.baselines.bc import BCAgent
+
+        t0 = time.perf_counter()
+        bc = BCAgent(episodes=self.demos, noise=self.noise, epochs=self.epochs)
+        bc.learn(make_env, budget=budget, seed=seed, log_dir=log_dir)
+        self.clone = bc.net
+        super().learn(make_env, budget=budget, seed=seed)
+        self.stats.update({"demos": bc.stats["demos"], "train_seconds": time.perf_counter() - t0})
+
+    def policy(self, env: gym.Env) -> Policy:
+        if self.clone is None:
+            raise RuntimeError(f"{self.name}: call learn() before policy().")
+        clone = self.clone
+        return CEMPlanner(env, self.config, prior=lambda s: clone.predict(s))

@@ -73,8 +73,9 @@ class StageEnv(gym.Env, EzPickle, ABC):
         physics and stage tracking, no observation), :meth:`observe` and :meth:`ground_truth` (build the
         observation / info only when needed), :attr:`potential`, :attr:`elapsed_steps`, :attr:`episode`
         and :attr:`episode_start`, :meth:`stage_holds` / :meth:`stage_shaping` (one stage's predicate
-        and shaping term), :meth:`copy` (a twin from the same kwargs, in the same state) and
-        :attr:`init_kwargs`. The scripted expert is :meth:`expert`.
+        and shaping term), :meth:`observe_state` (the state observation whatever the obs mode: what a
+        state-based policy prior reads inside a pixel planner), :meth:`copy` (a twin from the same kwargs,
+        in the same state) and :attr:`init_kwargs`. The scripted expert is :meth:`expert`.
 
     Rewards (``reward_type``):
         * ``"sparse"``: +1 on the step a stage is completed, else 0. The return of an episode is the
@@ -405,6 +406,11 @@ class StageEnv(gym.Env, EzPickle, ABC):
         if isinstance(obs, dict):
             return {k: np.array(v, copy=True) for k, v in obs.items()}
         return np.array(obs, copy=True)
+
+    def observe_state(self) -> np.ndarray:
+        """The state observation of the current state (float32, a fresh array), whatever :attr:`obs_mode` is:
+        what ``obs_mode="state"`` (or the ``state`` key of ``"pixels+state"``) would return."""
+        return np.array(self._state_obs(), dtype=np.float32, copy=True)
 
     def ground_truth(self, completed: int = -1, *, unstable: bool = False) -> dict[str, Any]:
         """The ``info`` dict of the current state (``completed``: the stage the last step completed, or -1)."""

@@ -11,6 +11,7 @@ from stagegym.contracts import Budget
 from stagegym.envs.base import env_reward
 from stagegym.baselines.planning import (
     CEMAgent,
+    CEMBCAgent,
     CEMConfig,
     CEMPlanner,
     StageLoop,
@@ -350,3 +351,75 @@ def test_dense_success_rate_over_seeds():
         info, events, _ = _episode(env, CEMPlanner(env, CEMConfig(seed=0)), seed=seed)
         solved += events == [0, 1, 2]
     assert solved >= 4
+
+
+# ---------------------------------------------------------------------- a policy prior (cem-bc)
+def _linear_prior(obs: np.ndarray) -> np.ndarray:
+    """A state-dependent prior: the first five state terms, scaled (any deterministic map will do)."""
+    return np.tanh(3.0 * obs[:5])
+
+
+def test_prior_candidates_are_residuals_around_the_priors_closed_loop_actions():
+    env = gym.make(ENV_ID, reward_type="dense")
+    obs, _ = env.reset(seed=4)
+    root = env.unwrapped.get_state()
+    with_prior = CEMPlanner(env, CEMConfig(**{**SMALL, "seed": 1}), prior=_linear_prior)
+    plain = CEMPlanner(env, CEMConfig(**{**SMALL, "seed": 1}))
+    rng = np.random.default_rng(0)
+    residuals = rng.uniform(-0.3, 0.3, (3, 6, 5))
+    # the actions each residual sequence stands for, stepped by hand: prior(state) + residual, clipped
+    twin = env.unwrapped.copy()
+    applied = np.zeros_like(residuals)
+    for k in range(3):
+        twin.set_state(root)
+        for t in range(6):
+            applied[k, t] = np.clip(_linear_prior(twin.observe_state()) + residuals[k, t], -1, 1).astype(np.float32)
+            twin.simulate(applied[k, t])
+    assert np.abs(applied - residuals).max() > 0.1  # the prior does change the actions
+    np.testing.assert_array_equal(with_prior.score(root, residuals)[0], plain.score(root, applied)[0])
+    assert np.array_equal(env.unwrapped.get_state(), root)
+
+
+def test_prior_plan_executes_exactly_what_was_scored():
+    env = gym.make(ENV_ID, reward_type="dense")
+    obs, _ = env.reset(seed=2)
+    planner = CEMPlanner(env, CEMConfig(**{**SMALL, "replan_every": 6, "seed": 1}), prior=_linear_prior)
+    action = planner(obs)
+    plan = planner.last_plan
+    assert plan.actions.shape == (6, 5) and np.array_equal(action, plan.actions[0].astype(np.float32))
+    total = 0.0
+    for t in range(6):
+        if t:
+            action = planner(obs)
+            assert planner.stats["plans"] == 1, "replanned although the env followed the plan"
+        obs, reward, terminated, truncated, _ = env.step(action)
+        total += reward
+        if terminated or truncated:
+            break
+    assert total == pytest.approx(plan.best_score, abs=1e-12)  # the best residuals' return, applied as actions
+    with pytest.raises(ValueError, match="threads=1"):
+        CEMPlanner(env, CEMConfig(**{**SMALL, "threads": 2}), prior=_linear_prior)
+
+
+def test_observe_state_is_the_state_observation_in_every_mode():
+    obs, _ = (env := gym.make(ENV_ID, obs_mode="pixels+state")).reset(seed=5)
+    np.testing.assert_array_equal(env.unwrapped.observe_state(), obs["state"])
+    obs, _ = (env := gym.make(ENV_ID)).reset(seed=5)
+    state = env.unwrapped.observe_state()
+    np.testing.assert_array_equal(state, obs)
+    state[:] = 0  # a fresh array: writing to it leaves the env alone
+    assert not np.array_equal(env.unwrapped.observe_state(), state)
+
+
+def test_cem_bc_agent_contract():
+    agent = CEMBCAgent(CEMConfig(**SMALL), demos=2, epochs=3)
+    assert agent.name == "cem-bc" and agent.config.threads == 1
+    with pytest.raises(RuntimeError, match="call learn"):
+        agent.policy(gym.make(ENV_ID))
+    agent.learn(lambda: gym.make(ENV_ID), budget=Budget(planner_iterations=1, extras={"demos": 2}), seed=0)
+    assert agent.config.iterations == 1 and agent.stats["demos"] == 2.0
+    env = gym.make(ENV_ID)
+    obs, _ = env.reset(seed=0)
+    policy = agent.policy(env)
+    assert env.action_space.contains(policy(obs)) and policy.prior is not None
+    assert CEMBCAgent().config.init_std == 0.25  # residual search: narrower than cem-sim's default
