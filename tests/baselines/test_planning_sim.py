@@ -412,6 +412,9 @@ def test_observe_state_is_the_state_observation_in_every_mode():
 
 
 def test_cem_bc_agent_contract():
+    from stagegym.bench.agents import load_agent_class
+
+    assert load_agent_class("cem-bc") is CEMBCAgent  # the bench finds it by name
     agent = CEMBCAgent(CEMConfig(**SMALL), demos=2, epochs=3)
     assert agent.name == "cem-bc" and agent.config.threads == 1
     with pytest.raises(RuntimeError, match="call learn"):

@@ -1,0 +1,146 @@
+#!/usr/bin/env python
+"""BODA-guided planning around a behaviour clone (``cem-bc``): does staying near the demonstrated motion let
+the BODA reward guide CEM where open-loop CEM (Table I's ``cem-sim + boda``, no stage on any task) could not?
+
+Per task: BODA as ``judgement.py`` fits it (10 demonstrations + 24 negatives, seeds from 0; the cached model
+of ``runs/boda/``), a behaviour clone on 10 expert demonstrations (seeds from 100000, BC's own), and three
+methods on held-out seeds (``--seeds``, from 1000): the clone alone (``bc``), ``cem-bc`` on the BODA reward
+(no oracle: BODA's stage machine is the reward state, scored for every candidate from copies of it) and
+``cem-bc`` on the simulator's dense potential (an oracle, the planner's reference). Success and stage
+success are the simulator's; BODA's passes are checked against it (a pass the simulator does not confirm
+within 3 steps is false).
+
+Run: ``python benchmarks/boda/prior_planner.py [--tasks PushBall,Tetris,KitAssembly] [--seeds 1000 1006]``
+-> ``prior_planner.md`` / ``.jsonl`` beside this script. Resumable: episodes already in the jsonl are kept.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch
+from judgement import data, fitted  # noqa: E402  (the sibling script: the same data and models)
+
+import stagegym  # noqa: F401
+from stagegym.baselines.bc import BCAgent
+from stagegym.baselines.planning import CEMBCAgent, CEMPlanner
+from stagegym.contracts import Budget
+from stagegym.wrappers.base import make_reward
+from stagegym.wrappers.boda import BODAConfig, BODAWrapper, machine
+
+HERE = Path(__file__).resolve().parent
+METHODS = ("bc", "cem-bc+boda", "cem-bc+dense")
+#: a pass this many steps or fewer before the simulator completes the stage counts as on time
+EARLY = 3
+MAX_STEPS = {"Tetris": 150, "PushBall": 150, "KitAssembly": 170}
+
+
+def episode(task: str, method: str, seed: int, model, clone) -> dict:
+    """One episode of ``method`` on ``seed``: the simulator's outcome and BODA's verdicts along it."""
+    if method == "cem-bc+boda":
+        env = BODAWrapper(gym.make(f"stagegym/{task}-v0", obs_mode="pixels", **model.env_kwargs()), model)
+    else:
+        env = make_reward("dense", gym.make(f"stagegym/{task}-v0"))
+    if method == "bc":
+        act = lambda obs: clone.predict(np.asarray(obs, np.float32))  # noqa: E731
+    else:
+        act = CEMPlanner(env, replace(CEMBCAgent.DEFAULT_CONFIG, seed=seed), prior=clone.predict)
+    obs, info = env.reset(seed=seed)
+    passes, fails, sim_ends = [], 0, {}
+    done_prev = np.zeros(env.unwrapped.task.num_stages, bool)
+    t = 0
+    for t in range(1, MAX_STEPS[task] + 1):
+        obs, _, terminated, truncated, info = env.step(act(obs))
+        done = np.asarray(info["stages_done"], bool)
+        for k in np.flatnonzero(done & ~done_prev):
+            sim_ends[int(k)] = t
+        done_prev = done.copy()
+        if method == "cem-bc+boda":
+            out = env.last_output
+            verdict = int(out.extras["judge"][0])
+            if verdict == machine.PASS:
+                passes.append((t, int(out.stage[0]) - 1))
+            fails += verdict == machine.FAIL
+        if terminated or truncated:
+            break
+    env.close()
+    false = sum(1 for step, s in passes if sim_ends.get(s, 10**9) > step + EARLY)
+    return {"task": task, "method": method, "seed": seed, "steps": t, "success": bool(info["is_success"]),
+            "stages_done": [bool(x) for x in done_prev], "stage": int(info["stage"]),
+            "boda_passes": len(passes), "boda_false_passes": false, "boda_fails": int(fails)}  # fmt: skip
+
+
+def markdown(rows: list[dict], load: tuple[float, float]) -> str:
+    lines = [
+        "# BODA-guided CEM around a behaviour clone (`cem-bc`), held-out seeds",
+        "",
+        "Reproduce: `python benchmarks/boda/prior_planner.py`. BODA: 10 demonstrations + 24 negatives (seeds from 0); "
+        "the clone: 10 expert demonstrations (seeds from 100000); planner: population 16, elites 4, horizon 10, "
+        "2 rounds, replanning every 3 steps, terminal scoring, residual std 0.25. S.R.: the mean of the per-stage "
+        f"success rates (BODA's definition), by the simulator. {os.cpu_count()} cores, load {load[0]:.2f} at the "
+        f"start, {load[1]:.2f} at the end.",
+        "",
+        "| task | method | episodes | success | S.R. | stages reached, by stage | BODA passes (false) | BODA fails |",
+        "|---|---|--:|--:|--:|---|--:|--:|",
+    ]
+    for task in dict.fromkeys(r["task"] for r in rows):
+        for method in METHODS:
+            rs = [r for r in rows if r["task"] == task and r["method"] == method]
+            if not rs:
+                continue
+            per_stage = np.mean([r["stages_done"] for r in rs], axis=0)
+            boda = (f"{sum(r['boda_passes'] for r in rs)} ({sum(r['boda_false_passes'] for r in rs)})", str(sum(r["boda_fails"] for r in rs)))
+            if method != "cem-bc+boda":
+                boda = ("–", "–")
+            lines.append(
+                f"| {task} | `{method}` | {len(rs)} | {100 * np.mean([r['success'] for r in rs]):.0f} % | "
+                f"{100 * per_stage.mean():.1f} % | {' / '.join(f'{100 * p:.0f}' for p in per_stage)} | {boda[0]} | {boda[1]} |"
+            )
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--tasks", default="PushBall,Tetris,KitAssembly")
+    parser.add_argument("--seeds", type=int, nargs=2, default=[1000, 1006], metavar=("FIRST", "END"))
+    parser.add_argument("--out", type=Path, default=HERE)
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    out = args.out / "prior_planner.jsonl"
+    rows = [json.loads(line) for line in out.read_text().splitlines()] if out.exists() else []
+    have = {(r["task"], r["method"], r["seed"]) for r in rows}
+    load0 = os.getloadavg()[0]
+    for task in args.tasks.split(","):
+        train, _ = data(task, 10)
+        model, _ = fitted(task, train, 10, BODAConfig())
+        seeds = range(*args.seeds)
+        taken = [tuple(r) for r in model.train_seeds or []]
+        if any(lo <= s <= hi for lo, hi in taken for s in seeds):
+            raise SystemExit(f"seeds {args.seeds} overlap BODA's training seeds {taken}; pick held-out seeds.")
+        bc = BCAgent(episodes=10)
+        bc.learn(lambda: gym.make(f"stagegym/{task}-v0"), budget=Budget(extras={"demos": 10}), seed=0)
+        for method in METHODS:
+            for seed in seeds:
+                if (task, method, seed) in have:
+                    continue
+                t0 = time.perf_counter()
+                row = episode(task, method, seed, model, bc.net)
+                rows.append(row)
+                with out.open("a") as f:
+                    f.write(json.dumps(row) + "\n")
+                print(f"{task} {method} seed {seed}: stages {row['stage']}, success {row['success']}, BODA passes {row['boda_passes']} "
+                      f"(false {row['boda_false_passes']}), fails {row['boda_fails']} ({time.perf_counter() - t0:.0f} s)", flush=True)  # fmt: skip
+    md = markdown(rows, (load0, os.getloadavg()[0]))
+    (args.out / "prior_planner.md").write_text(md)
+    print(md)
+
+
+if __name__ == "__main__":
+    main()
