@@ -40,11 +40,16 @@ How it plans (:class:`CEMPlanner`):
   only the candidate's last observation is scored, from the live reward state.
 
 * A policy prior (``prior=``, the ``cem-bc`` agent's behaviour clone): a candidate is then a sequence
-  of *residuals* added to the prior's action at every step of its rollout, ``a_t = clip(prior(s_t) +
-  delta_t)``, with ``s_t`` the scratch env's state observation (:meth:`StageEnv.observe_state`). The mean
-  starts at zero (the prior's own rollout is always candidate 0) and shifted plans are padded with zeros,
-  so where the reward says nothing the planner follows the prior. The executed actions are the best
-  candidate's applied actions, replayed from the same state: the real env gets exactly what was scored.
+  of *residuals* (in the action box, so a residual cannot undo a prior saturated at the opposite bound)
+  added to the prior's action at every step of its rollout, ``a_t = clip(prior(s_t) + delta_t)``, with
+  ``s_t`` the scratch env's state observation (:meth:`StageEnv.observe_state`); at ``t = 0`` it is the
+  real env's, read once per plan (a family whose observation holds quantities of the last substep, such
+  as the loader's actuator forces, has them recomputed by ``set_state``). The mean starts at zero (the
+  first plan's candidate 0 is the prior's own rollout; later ones start from the shifted mean) and, with
+  ``warm_pad`` ``"hold"`` or ``"zero"``, shifted plans are padded with zeros, so where the reward says
+  nothing the planner follows the prior. The executed actions are the chosen residuals replayed from the
+  same state (with ``execute="best"`` exactly what was scored). The prior must be a pure function of its
+  input: it is called along every candidate and again in the replay.
 
 Why not ``mujoco.rollout``: the controller (damped-least-squares IK on the current Jacobian) runs
 in Python on every control step, so the physics can not be rolled out open-loop in C over a whole
@@ -62,15 +67,15 @@ reset. Every decision is recorded in :attr:`StageLoop.events`.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
-from collections.abc import Callable
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
-from stagegym.baselines.planning.config import CEMConfig, RewardFn
+from stagegym.baselines.planning.config import CEMConfig, RewardFn, StageLoopConfig
 from stagegym.baselines.planning.search import cem_search, to_actions
 from stagegym.baselines.planning.stage_loop import Judge, StageLoop, StageReward, oracle_judge, oracle_stage_reward
 from stagegym.contracts import Agent, Budget, EnvFactory, Policy, RewardModel, tile_state
@@ -265,9 +270,12 @@ class CEMPlanner:
             reward_stage = self.stage_loop.update(self.env, self.scratch, obs, self.base.elapsed_steps)
         steps = 0
 
+        first = None if self.prior is None else self._prior_action(self.base.observe_state())
+        extra = {} if first is None else {"prior_first": first}
+
         def score(cand: np.ndarray) -> np.ndarray:
             nonlocal steps
-            scores, n = self.score(root, cand, reward_stage=reward_stage)
+            scores, n = self.score(root, cand, reward_stage=reward_stage, **extra)
             steps += n
             return scores
 
@@ -275,7 +283,7 @@ class CEMPlanner:
         hold = () if self.prior is not None else self.hold_dims  # a residual's "hold" is zero: follow the prior
         search = cem_search(score, mean0, cfg, self.rng, self.low, self.high, self._prev_best if cfg.warm_start else None, hold)
         self._mean, self._prev_best = search.next_mean, search.next_best
-        actions = search.actions if self.prior is None else self._prior_actions(root, search.actions)
+        actions = search.actions if self.prior is None else self._prior_actions(root, search.actions, first)
         seconds = time.perf_counter() - t0
         self.stats["plans"] += 1
         self.stats["rollout_steps"] += steps
@@ -283,17 +291,22 @@ class CEMPlanner:
         self.last_plan = PlanResult(actions, search.best, search.best_score, search.mean, search.scores_per_iteration, steps, seconds)
         return self.last_plan
 
-    def _with_prior(self, env: StageEnv, residual: np.ndarray) -> np.ndarray:
-        """The action a residual stands for in ``env``'s current state: the prior's action plus it, clipped."""
-        return to_actions(np.asarray(self.prior(env.observe_state()), dtype=np.float64) + residual, self.low, self.high)
+    def _prior_action(self, state_obs: np.ndarray) -> np.ndarray:
+        return np.asarray(self.prior(state_obs), dtype=np.float64)
 
-    def _prior_actions(self, root: np.ndarray, residuals: np.ndarray) -> np.ndarray:
+    def _with_prior(self, env: StageEnv, residual: np.ndarray, prior_action: np.ndarray | None = None) -> np.ndarray:
+        """The action a residual stands for in ``env``'s current state: the prior's action (``prior_action``
+        if given) plus it, clipped."""
+        base = self._prior_action(env.observe_state()) if prior_action is None else prior_action
+        return to_actions(base + residual, self.low, self.high)
+
+    def _prior_actions(self, root: np.ndarray, residuals: np.ndarray, first: np.ndarray | None = None) -> np.ndarray:
         """The actions a residual sequence applies from ``root`` (as scored; it stops where the episode would)."""
         env = self.scratch
         env.set_state(root)
         out = []
-        for r in residuals:
-            a = self._with_prior(env, r)
+        for t, r in enumerate(residuals):
+            a = self._with_prior(env, r, first if t == 0 else None)
             out.append(a)
             _, unstable, terminated = env.simulate(a)
             if unstable or terminated:
@@ -301,10 +314,14 @@ class CEMPlanner:
         return np.array(out)
 
     # ------------------------------------------------------------------ scoring
-    def score(self, root: np.ndarray, candidates: np.ndarray, *, reward_stage: int | None = None) -> tuple[np.ndarray, int]:
+    def score(
+        self, root: np.ndarray, candidates: np.ndarray, *, reward_stage: int | None = None, prior_first: np.ndarray | None = None
+    ) -> tuple[np.ndarray, int]:
         """Scores of a batch of action sequences ``(K, H, A)`` from state ``root``, and the env steps it took.
 
         ``reward_stage``: score with that stage's reward (the stage-wise loop) instead of the run's.
+        With a prior the sequences are residuals; ``prior_first``: the prior's action at ``root`` (from the
+        real env's observation; default: from the scratch env's after ``set_state(root)``).
 
         ``"sum"``: the discounted sum of per-step rewards. A candidate that completes the task stops
         there (the episode would end); state scores (stage rewards, callables, reward models) then
@@ -360,7 +377,7 @@ class CEMPlanner:
                 seq = candidates[i]
                 for t in range(H):
                     obs = info = None
-                    a = seq[t] if self.prior is None else self._with_prior(env, seq[t])
+                    a = seq[t] if self.prior is None else self._with_prior(env, seq[t], prior_first if t == 0 else None)
                     if lean:
                         completed, unstable, terminated = env.simulate(a)
                     else:
@@ -488,20 +505,48 @@ class CEMBCAgent(CEMAgent):
 
     ``learn`` fits the clone (:class:`~stagegym.baselines.bc.BCAgent`: ``demos`` expert demonstrations,
     the Budget's ``extras["demos"]`` if given, from seed ``100_000 + 1000 * seed`` as BC's own run) and
-    records the planner's iterations and seed. Why: a planner that searches open-loop sequences from
-    scratch finds frames a learned reward over-rates (states no demonstration shows); one that stays near
-    the demonstrated motion asks the reward only about states like the ones it was fitted on.
+    takes the planner's CEM rounds from the Budget's ``planner_iterations``, as ``cem-sim`` does. Why: a
+    planner that searches open-loop sequences from scratch finds frames a learned reward over-rates (states
+    no demonstration shows); one that stays near the demonstrated motion asks the reward about states like
+    the ones it was fitted on.
+
+    ``config``: a :class:`CEMConfig` replaces :meth:`default_config` whole; a dict (a grid file's
+    ``[agent_kwargs.cem-bc.config]``) overrides some of its fields.
     """
 
     name = "cem-bc"
     cost = 3
     doc = "CEM on the simulator around a behaviour clone (residual actions)"
 
-    #: the planner's defaults for residual search: a narrower sampling std than cem-sim's 0.5
-    DEFAULT_CONFIG = CEMConfig(population=16, elites=4, iterations=2, horizon=10, replan_every=3, init_std=0.25, scoring="terminal")
+    @staticmethod
+    def default_config() -> CEMConfig:
+        """The planner's settings for a residual search (a fresh object each call): Table I's budget, and a
+        narrower sampling std than cem-sim's 0.5."""
+        return CEMConfig(population=16, elites=4, iterations=2, horizon=10, replan_every=3, init_std=0.25, scoring="terminal")
 
-    def __init__(self, config: CEMConfig | None = None, *, demos: int = 10, noise: float = 0.1, epochs: int = 60) -> None:
-        super().__init__(replace(self.DEFAULT_CONFIG) if config is None else config)
+    def __init__(
+        self,
+        config: Any = None,  # a CEMConfig or a dict of its fields (typed Any: the bench passes a grid's dict as is)
+        *,
+        demos: int = 10,
+        noise: float = 0.1,
+        epochs: int = 60,
+        stage_reward: StageReward | None = None,
+        judge: Judge | None = None,
+    ) -> None:
+        if config is None or isinstance(config, CEMConfig):
+            cfg = config if config is not None else self.default_config()
+        else:
+            fields = dict(config)
+            if isinstance(fields.get("stage_loop"), dict):
+                fields["stage_loop"] = StageLoopConfig(**fields["stage_loop"])
+            try:
+                cfg = replace(self.default_config(), **fields)
+            except TypeError as exc:
+                raise ValueError(f"cem-bc config {sorted(fields)}: {exc}; the fields are CEMConfig's.") from exc
+        if cfg.threads != 1:
+            raise ValueError("cem-bc steps candidates one after another around its prior: set CEMConfig.threads=1.")
+        super().__init__(cfg, stage_reward=stage_reward, judge=judge)
         self.demos, self.noise, self.epochs = int(demos), float(noise), int(epochs)
         self.clone = None
 
@@ -513,10 +558,9 @@ class CEMBCAgent(CEMAgent):
         bc.learn(make_env, budget=budget, seed=seed, log_dir=log_dir)
         self.clone = bc.net
         super().learn(make_env, budget=budget, seed=seed)
-        self.stats.update({"demos": bc.stats["demos"], "train_seconds": time.perf_counter() - t0})
+        self.stats.update({**bc.stats, "train_seconds": time.perf_counter() - t0})
 
     def policy(self, env: gym.Env) -> Policy:
         if self.clone is None:
             raise RuntimeError(f"{self.name}: call learn() before policy().")
-        clone = self.clone
-        return CEMPlanner(env, self.config, prior=lambda s: clone.predict(s))
+        return CEMPlanner(env, self.config, stage_reward=self.stage_reward, judge=self.judge, prior=self.clone.predict)

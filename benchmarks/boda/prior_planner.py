@@ -51,7 +51,7 @@ def episode(task: str, method: str, seed: int, model, clone) -> dict:
     if method == "bc":
         act = lambda obs: clone.predict(np.asarray(obs, np.float32))  # noqa: E731
     else:
-        act = CEMPlanner(env, replace(CEMBCAgent.DEFAULT_CONFIG, seed=seed), prior=clone.predict)
+        act = CEMPlanner(env, replace(CEMBCAgent.default_config(), seed=seed), prior=clone.predict)
     obs, info = env.reset(seed=seed)
     passes, fails, sim_ends = [], 0, {}
     done_prev = np.zeros(env.unwrapped.task.num_stages, bool)

@@ -411,18 +411,48 @@ def test_observe_state_is_the_state_observation_in_every_mode():
     assert not np.array_equal(env.unwrapped.observe_state(), state)
 
 
+def test_prior_reads_the_real_envs_observation_at_the_root():
+    """The loader's observation holds the last substep's actuator forces, which set_state recomputes: the
+    prior's first input of every candidate must be the observation the real env gave, not the twin's."""
+    env = gym.make("stagegym/PileLoading-v0")
+    obs, _ = env.reset(seed=0)
+    for _ in range(5):
+        obs, *_ = env.step(env.action_space.sample() * 0 + 0.5)
+    twin = env.unwrapped.copy()
+    twin.set_state(env.unwrapped.get_state())
+    assert not np.array_equal(twin.observe_state(), obs)  # the case this guards against
+    seen = []
+
+    def prior(state_obs):
+        seen.append(state_obs.copy())
+        return np.zeros(env.action_space.shape)
+
+    planner = CEMPlanner(env, CEMConfig(**{**SMALL, "iterations": 1, "seed": 0}), prior=prior)
+    planner.plan(obs)
+    assert any(np.array_equal(x, obs) for x in seen)
+    assert not any(np.array_equal(x, twin.observe_state()) for x in seen)
+
+
 def test_cem_bc_agent_contract():
-    from stagegym.bench.agents import load_agent_class
+    from stagegym.bench.agents import load_agent_class, make_agent
 
     assert load_agent_class("cem-bc") is CEMBCAgent  # the bench finds it by name
-    agent = CEMBCAgent(CEMConfig(**SMALL), demos=2, epochs=3)
+    agent = CEMBCAgent(CEMConfig(**SMALL), demos=3, epochs=3)
     assert agent.name == "cem-bc" and agent.config.threads == 1
     with pytest.raises(RuntimeError, match="call learn"):
         agent.policy(gym.make(ENV_ID))
     agent.learn(lambda: gym.make(ENV_ID), budget=Budget(planner_iterations=1, extras={"demos": 2}), seed=0)
-    assert agent.config.iterations == 1 and agent.stats["demos"] == 2.0
+    assert agent.config.iterations == 1 and agent.stats["demos"] == 2.0 and agent.stats["demo_steps"] > 0  # the Budget's
     env = gym.make(ENV_ID)
     obs, _ = env.reset(seed=0)
     policy = agent.policy(env)
-    assert env.action_space.contains(policy(obs)) and policy.prior is not None
-    assert CEMBCAgent().config.init_std == 0.25  # residual search: narrower than cem-sim's default
+    assert env.action_space.contains(policy(obs))
+    np.testing.assert_array_equal(policy.prior(obs), agent.clone.predict(obs))  # the prior is the clone
+    # a grid's dict overrides some fields of the residual defaults; a CEMConfig replaces them whole
+    grid = make_agent("cem-bc", config={"population": 8, "elites": 2})
+    assert (grid.config.population, grid.config.elites, grid.config.init_std, grid.config.horizon) == (8, 2, 0.25, 10)
+    assert CEMBCAgent().config.stage_loop is not CEMBCAgent().config.stage_loop  # no shared defaults
+    with pytest.raises(ValueError, match="the fields are CEMConfig's"):
+        CEMBCAgent({"populaton": 8})
+    with pytest.raises(ValueError, match="threads=1"):
+        CEMBCAgent({"threads": 2})
