@@ -409,7 +409,9 @@ class StageEnv(gym.Env, EzPickle, ABC):
 
     def observe_state(self) -> np.ndarray:
         """The state observation of the current state (float32, a fresh array), whatever :attr:`obs_mode` is:
-        what ``obs_mode="state"`` (or the ``state`` key of ``"pixels+state"``) would return."""
+        what ``obs_mode="state"`` (or the ``state`` key of ``"pixels+state"``) would return. Terms a family
+        reads from the last physics substep (the loader's actuator forces) are, after :meth:`set_state`,
+        those its ``mj_forward`` recomputes, not the ones the step that reached the state observed."""
         return np.array(self._state_obs(), dtype=np.float32, copy=True)
 
     def ground_truth(self, completed: int = -1, *, unstable: bool = False) -> dict[str, Any]:
