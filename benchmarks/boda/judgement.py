@@ -5,8 +5,9 @@ mistake modes and random episodes (training seeds from 0), judge every stage-end
 (seeds from 100000, refused if they overlap) with ``boda``, ``boda-A`` and ``boda-B``, and write
 ``judgement.md`` (the whole table), ``judgement.jsonl`` (rows) and ``judgement_<demos>.png`` (F1 bars).
 
-Run: ``python benchmarks/boda/judgement.py [--tasks Tetris,PushBall,KitAssembly] [--demos 10,20,50]``.
-Data and models are cached under ``runs/boda/`` (a second run reuses them).
+Run: ``python benchmarks/boda/judgement.py [--tasks Tetris,PushBall,KitAssembly] [--demos 10,20,50] [--size 64]``.
+Data and models are cached under ``runs/boda/`` (a second run reuses them). ``--size`` other than 64 records
+both sets at that image size and writes ``judgement_s<size>.*`` (its data and models cached apart).
 """
 
 from __future__ import annotations
@@ -30,23 +31,29 @@ CAPS = {"Tetris": 120, "PushBall": 120, "KitAssembly": 170}
 NEGATIVES, HELDOUT, HELDOUT_NEGATIVES = 24, 20, 30
 
 
-def data(task: str, demos_max: int) -> tuple[Path, Path]:
-    """Training set (``demos_max`` experts + negatives, seeds from 0) and held-out set (seeds from 100000)."""
+def suffix(size: int) -> str:
+    """The name suffix of data, models and outputs at an image size other than the default 64."""
+    return "" if size == 64 else f"_s{size}"
+
+
+def data(task: str, demos_max: int, size: int = 64) -> tuple[Path, Path]:
+    """Training set (``demos_max`` experts + negatives, seeds from 0) and held-out set (seeds from 100000),
+    ``size`` x ``size`` frames."""
     CACHE.mkdir(parents=True, exist_ok=True)
-    train = CACHE / f"{task}_train_{demos_max}.h5"
-    heldout = CACHE / f"{task}_heldout.h5"
+    train = CACHE / f"{task}_train_{demos_max}{suffix(size)}.h5"
+    heldout = CACHE / f"{task}_heldout{suffix(size)}.h5"
     env = f"stagegym/{task}-v0"
     if not train.exists():
-        collect(env, demos_max, NEGATIVES, train, seed=0, max_steps=CAPS[task], progress=False)
+        collect(env, demos_max, NEGATIVES, train, seed=0, width=size, height=size, max_steps=CAPS[task], progress=False)
     if not heldout.exists():
-        collect(env, HELDOUT, HELDOUT_NEGATIVES, heldout, seed=100_000, max_steps=CAPS[task], progress=False,
-                exclude_seeds=read_seed_ranges(train))  # fmt: skip
+        collect(env, HELDOUT, HELDOUT_NEGATIVES, heldout, seed=100_000, width=size, height=size, max_steps=CAPS[task],
+                progress=False, exclude_seeds=read_seed_ranges(train))  # fmt: skip
     return train, heldout
 
 
-def fitted(task: str, train: Path, demos: int, config: BODAConfig) -> tuple[BODAReward, float]:
+def fitted(task: str, train: Path, demos: int, config: BODAConfig, size: int = 64) -> tuple[BODAReward, float]:
     """BODA on the first ``demos`` experts of ``train`` and all its negatives (cached model file)."""
-    path = CACHE / f"boda-{task}-{demos}.zip"
+    path = CACHE / f"boda-{task}-{demos}{suffix(size)}.zip"
     if path.exists():
         return BODAReward.load(path), float("nan")
     ds = load(train)
@@ -64,16 +71,17 @@ def main() -> None:
     parser.add_argument("--tasks", default="Tetris,PushBall,KitAssembly")
     parser.add_argument("--demos", default="10,20,50")
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--size", type=int, default=64, help="image size of both sets (default 64, the envs' default)")
     parser.add_argument("--out", type=Path, default=HERE)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     budgets = [int(d) for d in args.demos.split(",")]
     rows, fits = [], []
     for task in args.tasks.split(","):
-        train, heldout = data(task, max(budgets))
+        train, heldout = data(task, max(budgets), args.size)
         held = load(heldout)
         for demos in budgets:
-            model, seconds = fitted(task, train, demos, BODAConfig())
+            model, seconds = fitted(task, train, demos, BODAConfig(), args.size)
             overlap = {tuple(r) for r in model.train_seeds or []} & {tuple(r) for r in held.seed_ranges}
             if overlap:
                 raise SystemExit(f"held-out seeds overlap the training seeds {overlap}")
@@ -82,16 +90,18 @@ def main() -> None:
             fits.append({"task": task, "demos": demos, "fit_seconds": seconds, **{f"{k}_seconds": v for k, v in model.fit_seconds.items()}})
             print(task, demos, f"fit {seconds:.0f} s", flush=True)
     args.out.mkdir(parents=True, exist_ok=True)
-    with (args.out / "judgement.jsonl").open("w") as f:
+    tag = suffix(args.size)
+    with (args.out / f"judgement{tag}.jsonl").open("w") as f:
         for r in rows:
             f.write(json.dumps(r) + "\n")
     for demos in budgets:
-        plot_f1(rows, args.out / f"judgement_{demos}.png", demos)
+        plot_f1(rows, args.out / f"judgement{tag}_{demos}.png", demos)
     fit_lines = [f"| {f['task']} | {f['demos']} | {f['fit_seconds']:.0f} |" for f in fits]
     md = [
         "# BODA judgement quality on held-out seeds",
         "",
-        f"Reproduce: `python benchmarks/boda/judgement.py --tasks {args.tasks} --demos {args.demos}` ({args.threads} torch threads).",
+        f"Reproduce: `python benchmarks/boda/judgement.py --tasks {args.tasks} --demos {args.demos}"
+        + ("" if args.size == 64 else f" --size {args.size}") + f"` ({args.threads} torch threads; {args.size}x{args.size} frames).",
         f"Training: N expert demonstrations + {NEGATIVES} negatives (the experts' mistake modes and random actions, in turn), seeds from 0;",
         f"held-out: {HELDOUT} experts + {HELDOUT_NEGATIVES} negatives from seed 100000. Truth: the simulator's `stages_done` at the queried frame.",
         "Groups: `overall` (every query), per stage, and `hard: <mode>` (the mode's queries with the expert queries of the same stages).",
@@ -106,7 +116,7 @@ def main() -> None:
         *fit_lines,
         "",
     ]
-    (args.out / "judgement.md").write_text("\n".join(md))
+    (args.out / f"judgement{tag}.md").write_text("\n".join(md))
     print(markdown_table([r for r in rows if r["group"] == "overall" or r["group"].startswith("hard")]))
 
 
