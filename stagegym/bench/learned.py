@@ -180,9 +180,12 @@ def quality_rows(prepared: dict[tuple[str, str], LearnedReward]) -> tuple[list[s
 
 
 def write_quality(prepared: dict[tuple[str, str], LearnedReward], path: Path) -> None:
-    """``reward_quality.json`` beside the results: what the report shows first."""
+    """``reward_quality.json`` beside the results: what the report shows first. Entries of earlier invocations
+    for other (env, reward) pairs are kept, as the results file keeps their runs (a grid run one env at a time
+    reports them all); a pair prepared now replaces its old entry."""
+    merged = {**read_quality(path), **prepared}
     doc = [{"env": p.env, "reward": p.reward, "model_path": str(p.model_path), "seconds": p.seconds, "quality": p.quality,
-            "figure": str(p.figure) if p.figure else None} for p in prepared.values()]  # fmt: skip
+            "figure": str(p.figure) if p.figure else None} for p in merged.values()]  # fmt: skip
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(doc, indent=1))
 

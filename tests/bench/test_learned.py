@@ -92,3 +92,21 @@ def test_skip_leaves_agent_reward_pairs_out_and_the_quick_grid_has_the_learned_r
     assert len(expand(make_config(env=["PushBall"], reward=["dense", "stage-terminal"], agent=["cem-sim"], seeds=[0], skip=[""]))) == 2
     with pytest.raises(ValueError, match="AGENT@REWARD"):
         make_config(skip=["cem-sim"])
+
+
+def test_quality_of_earlier_invocations_is_kept_and_a_pair_prepared_again_replaces_its_own(tmp_path):
+    from stagegym.bench.learned import LearnedReward, read_quality
+
+    path = tmp_path / "reward_quality.json"
+
+    def entry(env, reward, acc):
+        return LearnedReward(env, reward, tmp_path / f"{reward}-{env}.zip", {"stage_accuracy": acc}, {}, None)
+
+    write_quality({("stagegym/Tetris-v0", "boda"): entry("stagegym/Tetris-v0", "boda", 0.4)}, path)
+    write_quality({("stagegym/KitAssembly-v0", "boda"): entry("stagegym/KitAssembly-v0", "boda", 0.5)}, path)  # --env KitAssembly
+    got = read_quality(path)
+    assert sorted(got) == [("stagegym/KitAssembly-v0", "boda"), ("stagegym/Tetris-v0", "boda")]
+    write_quality({("stagegym/Tetris-v0", "boda"): entry("stagegym/Tetris-v0", "boda", 0.9)}, path)  # refitted
+    got = read_quality(path)
+    assert len(got) == 2 and got[("stagegym/Tetris-v0", "boda")].quality["stage_accuracy"] == 0.9
+    assert got[("stagegym/KitAssembly-v0", "boda")].quality["stage_accuracy"] == 0.5
