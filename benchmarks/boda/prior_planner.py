@@ -27,9 +27,9 @@ import gymnasium as gym
 import numpy as np
 import torch
 from judgement import data, fitted  # noqa: E402  (the sibling script: the same data and models)
+from planner_trace import EARLY  # noqa: E402  (the same rule for a pass that is on time)
 
 import stagegym  # noqa: F401
-from stagegym.baselines.bc import BCAgent
 from stagegym.baselines.planning import CEMBCAgent, CEMPlanner
 from stagegym.contracts import Budget
 from stagegym.wrappers.base import make_reward
@@ -37,21 +37,19 @@ from stagegym.wrappers.boda import BODAConfig, BODAWrapper, machine
 
 HERE = Path(__file__).resolve().parent
 METHODS = ("bc", "cem-bc+boda", "cem-bc+dense")
-#: a pass this many steps or fewer before the simulator completes the stage counts as on time
-EARLY = 3
 MAX_STEPS = {"Tetris": 150, "PushBall": 150, "KitAssembly": 170}
 
 
-def episode(task: str, method: str, seed: int, model, clone) -> dict:
+def episode(task: str, method: str, seed: int, model, agent: CEMBCAgent) -> dict:
     """One episode of ``method`` on ``seed``: the simulator's outcome and BODA's verdicts along it."""
     if method == "cem-bc+boda":
         env = BODAWrapper(gym.make(f"stagegym/{task}-v0", obs_mode="pixels", **model.env_kwargs()), model)
     else:
         env = make_reward("dense", gym.make(f"stagegym/{task}-v0"))
     if method == "bc":
-        act = lambda obs: clone.predict(np.asarray(obs, np.float32))  # noqa: E731
+        act = lambda obs: agent.clone.predict(np.asarray(obs, np.float32))  # noqa: E731
     else:
-        act = CEMPlanner(env, replace(CEMBCAgent.default_config(), seed=seed), prior=clone.predict)
+        act = CEMPlanner(env, replace(agent.config, seed=seed), prior=agent.clone.predict)
     obs, info = env.reset(seed=seed)
     passes, fails, sim_ends = [], 0, {}
     done_prev = np.zeros(env.unwrapped.task.num_stages, bool)
@@ -77,13 +75,14 @@ def episode(task: str, method: str, seed: int, model, clone) -> dict:
             "boda_passes": len(passes), "boda_false_passes": false, "boda_fails": int(fails)}  # fmt: skip
 
 
-def markdown(rows: list[dict], load: tuple[float, float]) -> str:
+def markdown(rows: list[dict], load: tuple[float, float], cfg) -> str:
     lines = [
         "# BODA-guided CEM around a behaviour clone (`cem-bc`), held-out seeds",
         "",
         "Reproduce: `python benchmarks/boda/prior_planner.py`. BODA: 10 demonstrations + 24 negatives (seeds from 0); "
-        "the clone: 10 expert demonstrations (seeds from 100000); planner: population 16, elites 4, horizon 10, "
-        "2 rounds, replanning every 3 steps, terminal scoring, residual std 0.25. S.R.: the mean of the per-stage "
+        f"the clone: 10 expert demonstrations (seeds from 100000); planner: population {cfg.population}, elites "
+        f"{cfg.elites}, horizon {cfg.horizon}, {cfg.iterations} rounds, replanning every {cfg.replan_every} steps, "
+        f"{cfg.scoring} scoring, residual std {cfg.init_std}. S.R.: the mean of the per-stage "
         f"success rates (BODA's definition), by the simulator. {os.cpu_count()} cores, load {load[0]:.2f} at the "
         f"start, {load[1]:.2f} at the end.",
         "",
@@ -124,20 +123,21 @@ def main() -> None:
         taken = [tuple(r) for r in model.train_seeds or []]
         if any(lo <= s <= hi for lo, hi in taken for s in seeds):
             raise SystemExit(f"seeds {args.seeds} overlap BODA's training seeds {taken}; pick held-out seeds.")
-        bc = BCAgent(episodes=10)
-        bc.learn(lambda: gym.make(f"stagegym/{task}-v0"), budget=Budget(extras={"demos": 10}), seed=0)
+        # the agent as the bench builds it: its clone is also the `bc` row (Table I's 2 CEM rounds)
+        agent = CEMBCAgent(demos=10)
+        agent.learn(lambda: gym.make(f"stagegym/{task}-v0"), budget=Budget(planner_iterations=2, extras={"demos": 10}), seed=0)
         for method in METHODS:
             for seed in seeds:
                 if (task, method, seed) in have:
                     continue
                 t0 = time.perf_counter()
-                row = episode(task, method, seed, model, bc.net)
+                row = episode(task, method, seed, model, agent)
                 rows.append(row)
                 with out.open("a") as f:
                     f.write(json.dumps(row) + "\n")
                 print(f"{task} {method} seed {seed}: stages {row['stage']}, success {row['success']}, BODA passes {row['boda_passes']} "
                       f"(false {row['boda_false_passes']}), fails {row['boda_fails']} ({time.perf_counter() - t0:.0f} s)", flush=True)  # fmt: skip
-    md = markdown(rows, (load0, os.getloadavg()[0]))
+    md = markdown(rows, (load0, os.getloadavg()[0]), replace(CEMBCAgent.default_config(), iterations=2))
     (args.out / "prior_planner.md").write_text(md)
     print(md)
 

@@ -417,7 +417,7 @@ def test_prior_reads_the_real_envs_observation_at_the_root():
     env = gym.make("stagegym/PileLoading-v0")
     obs, _ = env.reset(seed=0)
     for _ in range(5):
-        obs, *_ = env.step(env.action_space.sample() * 0 + 0.5)
+        obs, *_ = env.step(np.full(env.action_space.shape, 0.5, np.float32))
     twin = env.unwrapped.copy()
     twin.set_state(env.unwrapped.get_state())
     assert not np.array_equal(twin.observe_state(), obs)  # the case this guards against
