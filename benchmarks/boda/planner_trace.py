@@ -48,6 +48,41 @@ PLANNER = CEMConfig(population=16, elites=4, horizon=10, replan_every=3, iterati
 EARLY = 3
 
 
+class VerdictLog:
+    """Along one episode: the step the simulator completed each stage, and BODA's passes and fails.
+
+    ``record(t, info, out)`` after each step (``out``: BODA's reward output at that frame, or None when
+    BODA does not run); a pass is then ``on_time`` (the simulator has completed that stage), ``early`` (it
+    does within :data:`EARLY` steps) or ``false``."""
+
+    def __init__(self, info: dict) -> None:
+        self.prev = np.asarray(info["stages_done"], bool).copy()
+        self.sim_ends: dict[int, int] = {}
+        self.passes: list[dict] = []
+        self.fails: list[dict] = []
+
+    def record(self, t: int, info: dict, out=None) -> None:
+        done = np.asarray(info["stages_done"], bool)
+        for k in np.flatnonzero(done & ~self.prev):
+            self.sim_ends[int(k)] = t
+        self.prev = done.copy()
+        if out is None:
+            return
+        verdict, stage = int(out.extras["judge"][0]), int(out.stage[0])
+        if verdict == machine.PASS:
+            self.passes.append({"step": t, "stage": stage - 1})
+        elif verdict == machine.FAIL:
+            self.fails.append({"step": t, "stage": stage, "done": bool(done[stage])})
+
+    def judged(self) -> list[dict]:
+        """The passes with their verdict (judged against the whole episode: the simulator may complete a
+        stage a step or two after BODA passes it)."""
+        for p in self.passes:
+            end = self.sim_ends.get(p["stage"])
+            p["verdict"] = "false" if end is None or end > p["step"] + EARLY else ("on_time" if end <= p["step"] else "early")
+        return self.passes
+
+
 def classifier_at_ends(model: BODAReward, data: Path) -> list[dict]:
     """Per stage, over the successful held-out experts: C_s >= alpha at the true end, within 2 frames, early."""
     ds = load(data)
@@ -87,27 +122,15 @@ def trace(model: BODAReward, task: str, seed: int, steer: str, max_steps: int) -
 
     obs, info = env.reset(seed=seed)
     out = verdicts(obs)
-    passes, fails = [], []
-    done_prev = np.asarray(info["stages_done"], bool).copy()
-    sim_ends: dict[int, int] = {}
+    log = VerdictLog(info)
     for t in range(1, max_steps + 1):
         obs, _, terminated, truncated, info = env.step(planner(obs))
         out = verdicts(obs)
-        done = np.asarray(info["stages_done"], bool)
-        for k in np.flatnonzero(done & ~done_prev):
-            sim_ends[int(k)] = t
-        done_prev = done.copy()
-        verdict = int(out.extras["judge"][0])
-        if verdict == machine.PASS:
-            passes.append({"step": t, "stage": int(out.stage[0]) - 1})
-        elif verdict == machine.FAIL:
-            fails.append({"step": t, "stage": int(out.stage[0]), "done": bool(done[int(out.stage[0])])})
+        log.record(t, info, out)
         if terminated or truncated:
             break
     env.close()
-    for p in passes:  # judged against the whole episode: the simulator may complete a stage a step or two later
-        end = sim_ends.get(p["stage"])
-        p["verdict"] = "false" if end is None or end > p["step"] + EARLY else ("on_time" if end <= p["step"] else "early")
+    passes, fails, sim_ends = log.judged(), log.fails, log.sim_ends
     good = {p["stage"] for p in passes if p["verdict"] != "false"}
     count = lambda v: sum(p["verdict"] == v for p in passes)  # noqa: E731
     return {

@@ -27,13 +27,13 @@ import gymnasium as gym
 import numpy as np
 import torch
 from judgement import data, fitted  # noqa: E402  (the sibling script: the same data and models)
-from planner_trace import EARLY  # noqa: E402  (the same rule for a pass that is on time)
+from planner_trace import VerdictLog  # noqa: E402  (the same tally and rule for a pass that is on time)
 
 import stagegym  # noqa: F401
 from stagegym.baselines.planning import CEMBCAgent, CEMPlanner
 from stagegym.contracts import Budget
 from stagegym.wrappers.base import make_reward
-from stagegym.wrappers.boda import BODAConfig, BODAWrapper, machine
+from stagegym.wrappers.boda import BODAConfig, BODAWrapper
 
 HERE = Path(__file__).resolve().parent
 METHODS = ("bc", "cem-bc+boda", "cem-bc+dense")
@@ -51,28 +51,19 @@ def episode(task: str, method: str, seed: int, model, agent: CEMBCAgent) -> dict
     else:
         act = CEMPlanner(env, replace(agent.config, seed=seed), prior=agent.clone.predict)
     obs, info = env.reset(seed=seed)
-    passes, fails, sim_ends = [], 0, {}
-    done_prev = np.zeros(env.unwrapped.task.num_stages, bool)
+    log = VerdictLog(info)
     t = 0
     for t in range(1, MAX_STEPS[task] + 1):
         obs, _, terminated, truncated, info = env.step(act(obs))
-        done = np.asarray(info["stages_done"], bool)
-        for k in np.flatnonzero(done & ~done_prev):
-            sim_ends[int(k)] = t
-        done_prev = done.copy()
-        if method == "cem-bc+boda":
-            out = env.last_output
-            verdict = int(out.extras["judge"][0])
-            if verdict == machine.PASS:
-                passes.append((t, int(out.stage[0]) - 1))
-            fails += verdict == machine.FAIL
+        log.record(t, info, env.last_output if method == "cem-bc+boda" else None)
         if terminated or truncated:
             break
     env.close()
-    false = sum(1 for step, s in passes if sim_ends.get(s, 10**9) > step + EARLY)
+    passes = log.judged()
     return {"task": task, "method": method, "seed": seed, "steps": t, "success": bool(info["is_success"]),
-            "stages_done": [bool(x) for x in done_prev], "stage": int(info["stage"]),
-            "boda_passes": len(passes), "boda_false_passes": false, "boda_fails": int(fails)}  # fmt: skip
+            "stages_done": [bool(x) for x in log.prev], "stage": int(info["stage"]),
+            "boda_passes": len(passes), "boda_false_passes": sum(p["verdict"] == "false" for p in passes),
+            "boda_fails": len(log.fails)}  # fmt: skip
 
 
 def markdown(rows: list[dict], load: tuple[float, float], cfg) -> str:
