@@ -391,3 +391,53 @@ def test_window_weights_draw_only_weighted_windows_and_bad_ones_are_refused(mode
             train.train_tdnn(c, [wins], bad)
     with pytest.raises(ValueError, match=r"row_weights must hold one weight per expert frame"):
         TeleopModel(TeleopConfig(**{**TINY, "tdnn_steps": 5})).fit(ds, dcae_from=model, row_weights=np.ones(3))
+
+
+def test_takeover_row_weights_mask_the_rows_after_the_models_actions():
+    from stagegym.wrappers.teleop.takeover import row_weights
+
+    # row r is the observation after action r - 1: span (0, 2) masks rows 1 and 2, the frame before keeps its weight
+    assert row_weights([4, 3], [(0, 2), None]).tolist() == [1, 0, 0, 1, 1, 1, 1]
+    assert row_weights([3], [(0, 0)]).tolist() == [1, 1, 1]
+    with pytest.raises(ValueError, match="one span per episode; got 1 spans for 2 episodes"):
+        row_weights([3, 3], [None])
+
+
+def test_takeover_operator_drives_with_the_model_then_hands_over(model, tmp_path):
+    from stagegym.data import load
+    from stagegym.data.collect import collect
+    from stagegym.envs.nextage.cloth_fold import FoldOperator
+    from stagegym.envs.nextage.teleop import AUTO
+    from stagegym.wrappers.teleop.takeover import MODEL_LEVEL, TakeoverOperator, takeover_driver
+
+    env = make_env()
+    obs, _ = env.reset(seed=7100)
+    base = env.unwrapped
+    op, ref = TakeoverOperator(base, model, 3, noise=0.0, seed=5), TeleopPolicy(base, model)
+    for _ in range(3):  # the model's own steps: exactly what the model alone would command
+        want = ref(obs)
+        np.testing.assert_array_equal(op.act(obs), want)
+        assert op.level == MODEL_LEVEL and op.operator is None and op.mistake_span == (0, op.steps)
+        obs, *_ = env.step(want)
+    # the takeover: an operator made from this state (the same seed) gives the same first action
+    twin = base.copy()
+    twin.set_state(base.get_state())
+    first = FoldOperator(twin, noise=0.0, seed=5).act(obs)
+    np.testing.assert_array_equal(op.act(obs), first)
+    assert op.took_over and not op.folded_at_switch and op.mistake_span == (0, 3) and op.level == AUTO
+    # a cloth already folded at the switch: the operator only releases and goes home (its END level)
+    late = TakeoverOperator(base, model, 0)
+    base.folded = lambda: True
+    late.act(obs)
+    assert late.folded_at_switch and late.operator.phase == "end"
+    del base.folded
+    env.close()
+    with pytest.raises(ValueError, match="switch must be"):
+        takeover_driver(model, (5, 2))
+    # through collect: the model's steps are recorded at their own command level, the operator's at its own
+    made = []
+    path = tmp_path / "takeover.h5"
+    collect(ENV, 1, 0, path, seed=7200, successful_only=False, max_steps=6, progress=False, driver=takeover_driver(model, (2, 2), made=made))
+    ep = load(path).episodes[0]
+    assert len(made) == 1 and made[0].switch == 2 and made[0].mistake_span == (0, 2)
+    assert ep.commands.tolist()[:3] == [MODEL_LEVEL, MODEL_LEVEL, AUTO]
