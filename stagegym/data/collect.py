@@ -212,6 +212,8 @@ def record_rollouts(
     max_tries: int | None = None,
     max_steps: int | None = None,
     step_budget: int | None = None,
+    driver: Callable[[Any], Any] | None = None,
+    on_episode: Callable[[int, Episode], None] | None = None,
 ) -> Dataset:
     """Record episodes of the env's scripted expert (or its mistakes, or random actions) in memory.
 
@@ -230,6 +232,8 @@ def record_rollouts(
         max_steps: cap on each episode (default: the env's time limit).
         step_budget: stop once this many steps are recorded in all (the episode running then is cut,
             as a time limit would cut it): data collection counted against an agent's env-step budget.
+        driver, on_episode: as for :func:`collect` (the expert episodes' demonstrator; called with
+            ``(position, episode)`` for each episode kept).
     """
     import stagegym  # noqa: F401  (registers the ids)
 
@@ -265,7 +269,7 @@ def record_rollouts(
                 left = cap if step_budget is None else min(cap, step_budget - used)
                 if left <= 0:
                     return Dataset.from_episodes(meta, out)
-                ep = _record(env, k, next_seed, len(out), noise, left, pixels=pixels, depth=depth)
+                ep = _record(env, k, next_seed, len(out), noise, left, pixels=pixels, depth=depth, driver=driver if k == "expert" else None)
                 next_seed += 1
                 used += ep.num_steps
                 if k != "expert" or ep.success or not successful_only:
@@ -277,6 +281,8 @@ def record_rollouts(
                         "raise `max_tries` or pass successful_only=False."
                     )
             out.append(ep)
+            if on_episode is not None:
+                on_episode(len(out) - 1, ep)
         return Dataset.from_episodes(meta, out)
     finally:
         env.close()

@@ -441,3 +441,10 @@ def test_takeover_operator_drives_with_the_model_then_hands_over(model, tmp_path
     ep = load(path).episodes[0]
     assert len(made) == 1 and made[0].switch == 2 and made[0].mistake_span == (0, 2)
     assert ep.commands.tolist()[:3] == [MODEL_LEVEL, MODEL_LEVEL, AUTO]
+    # in memory (the agent's way): the same driver, and each kept episode reported with its position
+    made, seen = [], []
+    ds = record_rollouts(make_env, 2, seed=7200, successful_only=False, max_steps=4, driver=takeover_driver(model, (1, 3), made=made),
+                         on_episode=lambda pos, e: seen.append((pos, made[-1].switch, e.commands.tolist())))  # fmt: skip
+    assert len(ds) == 2 and [p for p, *_ in seen] == [0, 1]
+    for _, switch, commands in seen:
+        assert commands[:switch] == [MODEL_LEVEL] * switch and commands[switch] == AUTO
