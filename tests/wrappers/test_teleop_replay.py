@@ -448,3 +448,19 @@ def test_takeover_operator_drives_with_the_model_then_hands_over(model, tmp_path
     assert len(ds) == 2 and [p for p, *_ in seen] == [0, 1]
     for _, switch, commands in seen:
         assert commands[:switch] == [MODEL_LEVEL] * switch and commands[switch] == AUTO
+
+
+def test_merge_takeovers_renumbers_and_masks_only_the_takeovers(ds):
+    import dataclasses
+
+    from stagegym.data import Dataset
+    from stagegym.wrappers.teleop.takeover import merge_takeovers
+
+    takeover = ds.select([1])
+    merged, weights = merge_takeovers(ds, [(takeover, [(0, 2)])])
+    n0, n1 = ds.episodes[0].num_frames, ds.episodes[1].num_frames
+    assert [ep.id for ep in merged.episodes] == [0, 1, 2] and len(weights) == n0 + 2 * n1
+    assert weights[: n0 + n1].all() and weights[n0 + n1 : n0 + n1 + 3].tolist() == [1, 0, 0] and weights[n0 + n1 + 3 :].all()
+    failed = Dataset.from_episodes(ds.meta, [dataclasses.replace(ds.episodes[0], success=False)])
+    with pytest.raises(ValueError, match="successful episodes only"):
+        merge_takeovers(ds, [(failed, [(0, 1)])])

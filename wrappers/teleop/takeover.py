@@ -108,4 +108,23 @@ def row_weights(num_frames: Sequence[int], spans: Sequence[tuple[int, int] | Non
     return np.concatenate(out) if out else np.zeros(0, np.float32)
 
 
-__all__ = ["MODEL_LEVEL", "TakeoverOperator", "row_weights", "takeover_driver"]
+def merge_takeovers(demos: Any, takeovers: Sequence[tuple[Any, Sequence[tuple[int, int] | None]]]) -> tuple[Any, np.ndarray]:
+    """The operator's demonstrations (their successful expert episodes) and each round's takeover episodes
+    (a dataset and one span per episode, :attr:`TakeoverOperator.mistake_span`) as one dataset, episodes
+    renumbered in that order, and its TDNN row weights (:func:`row_weights`: the model's own steps masked)."""
+    import dataclasses
+
+    from stagegym.data import Dataset
+
+    groups = [(demos.expert().episodes, [None] * len(demos.expert()))]
+    for ds, spans in takeovers:
+        eps = ds.episodes
+        if len(spans) != len(eps) or any(ep.kind != "expert" or not ep.success for ep in eps):
+            raise ValueError(f"merge_takeovers: one span per episode, and successful episodes only; got {len(spans)} spans for {ds.summary()}.")
+        groups.append((eps, list(spans)))
+    episodes = [dataclasses.replace(ep, id=i) for i, ep in enumerate(ep for eps, _ in groups for ep in eps)]
+    spans_all = [sp for _, spans in groups for sp in spans]
+    return Dataset.from_episodes(demos.meta, episodes), row_weights([ep.num_frames for ep in episodes], spans_all)
+
+
+__all__ = ["MODEL_LEVEL", "TakeoverOperator", "merge_takeovers", "row_weights", "takeover_driver"]
