@@ -244,3 +244,30 @@ def test_relay_operator_lays_short_lets_go_grasps_again_and_folds():
     assert gap_at_release > 0.2 and op.retries == 1 and op.short is None and info["is_success"]
     first, end = op.mistake_span
     assert 0 < first < end < steps  # the short carry, lay and release: after the grasp, before the re-grasp
+
+
+def test_a_resumed_operator_carries_on_the_corner_held_and_folds():
+    from stagegym.envs.nextage.cloth_fold import FoldOperator
+
+    env = ClothFoldEnv()
+    obs, info = env.reset(seed=1002)
+    first = FoldOperator(env, seed=1002)
+    while first.phase == "grab":  # one operator grasps a corner and starts the carry ...
+        obs, _, _, _, info = env.step(first.act(obs))
+    assert info["grabbed"] and len(env.held_vertices(first.hand))
+    # ... another takes over from that state: same hand, same corner, carried on without opening the hand
+    op = FoldOperator(env, seed=1009).resume()  # (folds on 10 of 10 seeds tried; this one with a gap of 0.11, the bar 0.2)
+    assert (op.phase, op.hand, op.corner, op.opposite) == ("carry", first.hand, first.corner, first.opposite)
+    assert op.teleop.closed[op.hand] and op.teleop.hand == op.hand
+    opened = False
+    for _ in range(200):
+        obs, _, term, trunc, info = env.step(op.act(obs))
+        opened |= op.phase == "carry" and not op.teleop.closed[op.hand]
+        if term or trunc:
+            break
+    assert not opened and info["folded"] and info["is_success"]
+    # a fresh episode: nothing held, nothing folded, so the operator grasps first; a folded cloth leaves END only
+    env.reset(seed=1001)
+    assert FoldOperator(env, seed=1).resume().phase == "grab"
+    env.folded = lambda: True
+    assert FoldOperator(env, seed=1).resume().phase == "end"

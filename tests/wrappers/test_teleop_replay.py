@@ -422,7 +422,7 @@ def test_takeover_operator_drives_with_the_model_then_hands_over(model, tmp_path
     # the takeover: an operator made from this state (the same seed) gives the same first action
     twin = base.copy()
     twin.set_state(base.get_state())
-    first = FoldOperator(twin, noise=0.0, seed=5).act(obs)
+    first = FoldOperator(twin, noise=0.0, seed=5).resume().act(obs)
     np.testing.assert_array_equal(op.act(obs), first)
     assert op.took_over and not op.folded_at_switch and op.mistake_span == (0, 3) and op.level == AUTO
     # a cloth already folded at the switch: the operator only releases and goes home (its END level)

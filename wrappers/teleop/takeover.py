@@ -6,8 +6,8 @@ hand wandering over the table), and nothing in the demonstrations says how to co
 demonstration* (the idea of DAgger, Ross et al. 2011, with the expert's own roll-out instead of per-step
 labels, as in human-gated DAgger) starts the same way as a test trial: the model generates the motion alone
 (``P = 0``) for ``switch`` steps; then the scripted operator takes over from wherever the model left the robot
-and the cloth: it grasps the near corner again and folds (or, if the cloth is already folded, releases and
-goes home). The model's own steps are inputs only (their rows are masked as targets, :func:`row_weights`);
+and the cloth (:meth:`FoldOperator.resume`): it carries on a corner a hand holds, grasps a corner again if
+none is held, or, if the cloth is already folded, releases and goes home. The model's own steps are inputs only (their rows are masked as targets, :func:`row_weights`);
 what the TDNN learns from the episode is the operator's way back from the model's mistakes.
 
 :class:`TakeoverOperator` is a demonstrator for :func:`stagegym.data.collect.collect` (its ``driver``):
@@ -62,12 +62,10 @@ class TakeoverOperator:
         if self.steps <= self.switch:
             self.level = MODEL_LEVEL
             return self.learner(obs)
-        if self.operator is None:
-            self.operator = FoldOperator(self.env, noise=self.noise, seed=self.seed)
+        if self.operator is None:  # from the state the model left: END if folded, the carry if a hand holds the cloth
+            self.operator = FoldOperator(self.env, noise=self.noise, seed=self.seed).resume()
             self.took_over = True
-            if self.env.folded():  # the model folded already: the operator's END (release and go home) is left
-                self.folded_at_switch = True
-                self.operator.phase = "end"
+            self.folded_at_switch = self.operator.phase == "end"
         action = self.operator.act(obs)
         self.level = self.operator.level
         return action

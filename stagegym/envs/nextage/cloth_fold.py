@@ -225,6 +225,33 @@ class FoldOperator:
     def reset(self) -> None:
         """Policies are reset after every env reset; an operator is made per episode (``env.expert()``)."""
 
+    def resume(self) -> FoldOperator:
+        """Take over an episode another demonstrator has driven so far, from the state it left (returns self).
+
+        A folded cloth: only END is left (release, go home). A hand holding the cloth: the corner nearest
+        it is carried on from where it is to the corner opposite it, by that hand (the hand is not opened
+        to grasp again). Otherwise the operator starts with its grasp, as in a fresh episode, at a corner
+        chosen from where the cloth now lies."""
+        env = self.env
+        if env.folded():
+            self.phase = "end"
+            return self
+        for hand in range(2):
+            if len(env.held_vertices(hand)):
+                corners, tcp = env.cloth.corner_positions(), env.tcp(hand)
+                self.corner = int(np.argmin(np.linalg.norm(corners[:, :2] - tcp[:2], axis=1)))
+                self.opposite = 3 - self.corner
+                inward = corners[self.opposite, :2] - corners[self.corner, :2]
+                self.yaw = math.atan2(inward[1], inward[0]) + math.pi / 2
+                self.hand, self.point = hand, tcp[:2].copy()
+                self.aim = self.point
+                t = self.teleop
+                t.hand, t.yaw, t.setpoint, t.level = hand, self.yaw, tcp, MANUAL
+                t.closed[hand] = True
+                self.phase, self._wait = "carry", 0
+                return self
+        return self
+
     def _target(self) -> np.ndarray:
         c = self.env.cloth.corner_positions()
         goal = c[self.opposite, :2] + (c[self.corner, :2] - c[self.opposite, :2]) * 0.08
