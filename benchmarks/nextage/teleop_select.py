@@ -131,7 +131,13 @@ def main() -> None:
             fit.update(tdnn_fit_seconds=seconds, dcae_from=str(args.base))
         fit_json.write_text(json.dumps(fit))
         print(f"fitted {path} in {seconds:.0f} s, final TDNN loss {fit['tdnn_loss']:.4f}", flush=True)
-    out = Path(args.out)
+    score = judge_on_selection(model, label, path, Path(args.out), args.test_seed, args.trials, fit)
+    print(f"{label}: grabbed+folded trained {score['trained']}/{3 * args.trials}, untrained {score['untrained']}/{3 * args.trials}", flush=True)
+
+
+def judge_on_selection(model, label: str, model_path: Path, out: Path, test_seed: int, trials: int, extra: dict | None = None) -> dict[str, int]:
+    """Online generation alone on the selection seeds, ``trials`` per cloth type, each trial appended to ``out``
+    with the variant ``label`` (those already there are kept, not rerun); grabbed + folded per cell."""
     done = set()
     if out.exists():
         for line in out.read_text().splitlines():
@@ -140,23 +146,25 @@ def main() -> None:
             except json.JSONDecodeError:
                 continue
             done.add((r["variant"], r["cloth"], r["seed"]))
-    score = {"trained": 0, "untrained": 0}
     for types in (UNTRAINED, TRAINED):
         for ti, cloth in enumerate(types):
-            for k in range(args.trials):
-                seed = args.test_seed + 100 * ti + k
+            for k in range(trials):
+                seed = test_seed + 100 * ti + k
                 if (label, cloth, seed) in done:
                     continue
                 rec = run_trial(model, cloth, seed)
-                rec.update(cloth=cloth, seed=seed, variant=label, model=str(path), **fit)
+                rec.update(cloth=cloth, seed=seed, variant=label, model=str(model_path), **(extra or {}))
                 append(out, rec)
                 print(f"{cloth}/{seed}: grabbed={rec['grabbed']} folded={rec['folded']} steps={rec['steps']}", flush=True)
-    rows = [json.loads(line) for line in out.read_text().splitlines() if line.strip()]
-    for r in rows:
+    score = {"trained": 0, "untrained": 0}
+    for line in out.read_text().splitlines():
+        try:
+            r = json.loads(line)
+        except json.JSONDecodeError:
+            continue
         if r["variant"] == label:
             score["trained" if r["cloth"] in TRAINED else "untrained"] += int(r["grabbed"] and r["folded"])
-    print(f"{label}: grabbed+folded trained {score['trained']}/{3 * args.trials}, untrained {score['untrained']}/{3 * args.trials}", flush=True)
-
+    return score
 
 if __name__ == "__main__":
     main()

@@ -138,7 +138,9 @@ def config_overrides(args) -> dict:
 def settings(args) -> list[str]:
     """What sets this run's model apart beyond mode and demonstration count: the demonstrations' action noise
     where it is not the default, then the ``--set`` pairs (part of record keys and file names)."""
-    return ([f"noise={args.noise:g}"] if args.noise != NOISE else []) + sorted(args.set) + ([f"retry={args.retry:g}"] if args.retry > 0 else [])
+    return ([f"noise={args.noise:g}"] if args.noise != NOISE else []) + sorted(args.set) + ([f"retry={args.retry:g}"] if args.retry > 0 else []) + (
+        [f"takeover={args.takeover}x{args.takeover_rounds}"] if args.takeover > 0 else []
+    )
 
 
 def variant(args) -> tuple[str, str]:
@@ -168,6 +170,13 @@ def fit_model(args):
 
         collect(ENV_ID, args.demos, 0, demos, seed=args.train_seed, noise=args.noise, progress=False, env_kwargs={"cloth": "trained"}, overwrite=True,
                 driver=driver)  # fmt: skip
+    if args.takeover > 0:  # the operator's model first (fitted here if need be), then its takeover rounds
+        from teleop_takeover import fit_takeover
+
+        _, base_path, _ = fit_model(argparse.Namespace(**{**vars(args), "takeover": 0}))
+        model, path = fit_takeover(base_path, demos, data_dir, episodes=args.takeover, rounds=args.takeover_rounds, noise=args.noise,
+                                   log=lambda m: print(m, flush=True))  # fmt: skip
+        return model, path, {}
     tag, _ = variant(args)
     path = data_dir / f"teleop_{tag}.zip"
     if path.exists():
@@ -209,6 +218,8 @@ def main() -> None:
     ap.add_argument("--shift", type=float, default=0.04)
     ap.add_argument("--noise", type=float, default=NOISE, help="the operator's action noise in the demonstrations")
     ap.add_argument("--retry", type=float, default=0.0, help="the share of demonstrations with a missed grasp the operator recovers from (FoldOperator's retry)")
+    ap.add_argument("--takeover", type=int, default=0, help="takeover demonstrations per round (teleop_takeover.py) on top of the operator's; 0: none")
+    ap.add_argument("--takeover-rounds", type=int, default=1)
     ap.add_argument("--speedup", action="store_true", help="the paper's speed-up mode: demos subsampled by 2, predict twice, execute once")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a TeleopConfig field for the model (repeatable), e.g. lr_schedule=cosine")
