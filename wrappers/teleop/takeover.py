@@ -11,7 +11,12 @@ none is held, or, if the cloth is already folded, releases and goes home. The mo
 what the TDNN learns from the episode is the operator's way back from the model's mistakes.
 
 :class:`TakeoverOperator` is a demonstrator for :func:`stagegym.data.collect.collect` (its ``driver``):
-``collect(..., driver=takeover_driver(model, switch=(10, 120), noise=0.15))``.
+``collect(..., driver=takeover_driver(model, switch=(10, 120), noise=0.15))``; :func:`merge_takeovers` joins the
+rounds to the demonstrations for :meth:`TeleopModel.fit`.
+
+Measured on Cloth Fold (``benchmarks/nextage/teleop_takeover.py``, one round of 35 takeovers, three TDNN seeds,
+the selection seeds): 28-30 of 36 trials grabbed and folded, against 26-33 for the same refits without the
+takeovers, so no gain beyond the spread of the refits; the teleop-replay agent does not use it.
 """
 
 from __future__ import annotations
