@@ -7,8 +7,9 @@ demonstration* (the idea of DAgger, Ross et al. 2011, with the expert's own roll
 labels, as in human-gated DAgger) starts the same way as a test trial: the model generates the motion alone
 (``P = 0``) for ``switch`` steps; then the scripted operator takes over from wherever the model left the robot
 and the cloth (:meth:`FoldOperator.resume`): it carries on a corner a hand holds, grasps a corner again if
-none is held, or, if the cloth is already folded, releases and goes home. The model's own steps are inputs only (their rows are masked as targets, :func:`row_weights`);
-what the TDNN learns from the episode is the operator's way back from the model's mistakes.
+none is held, or, if the cloth is already folded, releases and goes home. The model's own steps are inputs
+only (their rows are masked as targets, :func:`row_weights`); what the TDNN learns from the episode is the
+operator's way back from the model's mistakes.
 
 :class:`TakeoverOperator` is a demonstrator for :func:`stagegym.data.collect.collect` (its ``driver``):
 ``collect(..., driver=takeover_driver(model, switch=(10, 120), noise=0.15))``; :func:`merge_takeovers` joins the
