@@ -17,7 +17,8 @@ rounds to the demonstrations for :meth:`TeleopModel.fit`.
 
 Measured on Cloth Fold (``benchmarks/nextage/teleop_takeover.py``, one round of 35 takeovers, three TDNN seeds,
 the selection seeds): 28-30 of 36 trials grabbed and folded, against 26-33 for the same refits without the
-takeovers, so no gain beyond the spread of the refits; the teleop-replay agent does not use it.
+takeovers, so no gain beyond the spread of the refits; a second round: 26 of 36 for both seeds tried. The
+teleop-replay agent does not use it.
 """
 
 from __future__ import annotations
