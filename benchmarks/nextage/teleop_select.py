@@ -138,14 +138,14 @@ def main() -> None:
 def judge_on_selection(model, label: str, model_path: Path, out: Path, test_seed: int, trials: int, extra: dict | None = None) -> dict[str, int]:
     """Online generation alone on the selection seeds, ``trials`` per cloth type, each trial appended to ``out``
     with the variant ``label`` (those already there are kept, not rerun); grabbed + folded per cell."""
-    done = set()
+    rows = []
     if out.exists():
         for line in out.read_text().splitlines():
             try:
-                r = json.loads(line)
-            except json.JSONDecodeError:
+                rows.append(json.loads(line))
+            except json.JSONDecodeError:  # a line cut by a kill
                 continue
-            done.add((r["variant"], r["cloth"], r["seed"]))
+    done = {(r["variant"], r["cloth"], r["seed"]) for r in rows}
     for types in (UNTRAINED, TRAINED):
         for ti, cloth in enumerate(types):
             for k in range(trials):
@@ -155,16 +155,14 @@ def judge_on_selection(model, label: str, model_path: Path, out: Path, test_seed
                 rec = run_trial(model, cloth, seed)
                 rec.update(cloth=cloth, seed=seed, variant=label, model=str(model_path), **(extra or {}))
                 append(out, rec)
+                rows.append(rec)
                 print(f"{cloth}/{seed}: grabbed={rec['grabbed']} folded={rec['folded']} steps={rec['steps']}", flush=True)
     score = {"trained": 0, "untrained": 0}
-    for line in out.read_text().splitlines():
-        try:
-            r = json.loads(line)
-        except json.JSONDecodeError:
-            continue
+    for r in rows:
         if r["variant"] == label:
             score["trained" if r["cloth"] in TRAINED else "untrained"] += int(r["grabbed"] and r["folded"])
     return score
+
 
 if __name__ == "__main__":
     main()

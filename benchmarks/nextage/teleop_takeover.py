@@ -33,10 +33,10 @@ SWITCH = (10, 120)  #: steps the model drives before the operator takes over (a 
 TAKEOVER_SEED = 3000  #: first seed of the takeover episodes (demonstrations: 1000+; selection 50000+; test 60000+)
 
 
-def takeover_stem(base: Path, episodes: int, rounds: int, switch: tuple[int, int], noise: float, tdnn_seed: int | None = None) -> str:
-    """File stem of a round's takeovers (``tdnn_seed`` None) or of its model."""
+def takeover_stem(base: Path, episodes: int, rounds: int, switch: tuple[int, int], noise: float, seed_tag: str = "") -> str:
+    """File stem of a round's takeovers or of its model; ``seed_tag`` names a TDNN seed other than the base's."""
     stem = f"{base.stem}_takeover-{episodes}x{rounds}_switch-{switch[0]}-{switch[1]}" + ("" if noise == 0.15 else f"_n{noise:g}")
-    return stem + ("" if tdnn_seed is None or tdnn_seed == 0 else f"_seed-{tdnn_seed}")
+    return stem + seed_tag
 
 
 def fit_takeover(base_path: Path, demos_path: Path, data_dir: Path, *, episodes: int, rounds: int = 1, switch: tuple[int, int] = SWITCH,
@@ -51,14 +51,14 @@ def fit_takeover(base_path: Path, demos_path: Path, data_dir: Path, *, episodes:
     from stagegym.wrappers.teleop.takeover import merge_takeovers, takeover_driver
 
     base = TeleopModel.load(base_path)
+    tdnn_seed = base.config.seed if tdnn_seed is None else int(tdnn_seed)
+    seed_tag = "" if tdnn_seed == base.config.seed else f"_seed-{tdnn_seed}"
     demos = load(demos_path).expert()
     model, path = base, base_path
     sets, spans = [], []
     for r in range(1, rounds + 1):
-        stem = takeover_stem(base_path, episodes, r, switch, noise)
-        if r > 1:  # driven by this seed's model of the round before
-            stem = takeover_stem(base_path, episodes, r, switch, noise, tdnn_seed)
-        data = data_dir / f"{stem}.h5"
+        # round 1 is driven by the base model (shared by every TDNN seed), later rounds by this seed's model
+        data = data_dir / f"{takeover_stem(base_path, episodes, r, switch, noise, seed_tag if r > 1 else '')}.h5"
         spans_path = data.with_suffix(".spans.json")
         if not data.exists() or not spans_path.exists() or len(load(data)) != episodes:
             made: list = []
@@ -73,14 +73,13 @@ def fit_takeover(base_path: Path, demos_path: Path, data_dir: Path, *, episodes:
         got = json.loads(spans_path.read_text())
         sets.append(ds)
         spans.append([tuple(got[str(i)]) for i in range(len(ds))])
-        path = data_dir / f"{takeover_stem(base_path, episodes, r, switch, noise, tdnn_seed)}.zip"
+        path = data_dir / f"{takeover_stem(base_path, episodes, r, switch, noise, seed_tag)}.zip"
         if path.exists():
             model = TeleopModel.load(path)
             continue
         merged, weights = merge_takeovers(demos, list(zip(sets, spans)))
         t0 = time.perf_counter()
-        config = dataclasses.replace(base.config, **({} if tdnn_seed is None else {"seed": int(tdnn_seed)}))
-        model = TeleopModel(config).fit(merged, dcae_from=base, row_weights=weights)
+        model = TeleopModel(dataclasses.replace(base.config, seed=tdnn_seed)).fit(merged, dcae_from=base, row_weights=weights)
         seconds = time.perf_counter() - t0
         model.save(path)
         fit = {"tdnn_fit_seconds": seconds, "tdnn_loss": model.losses["tdnn"][-1], "dcae_from": str(base_path), "episodes": len(merged),
