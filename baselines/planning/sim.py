@@ -362,7 +362,8 @@ class CEMPlanner:
                 ids = np.flatnonzero(alive)
                 if not len(ids):
                     break
-                completed, unstable, terminated = sim.simulate(candidates[ids, t], ids)
+                # a potential or stage score reads no physics: the twins' MjData may stay behind their batch rows
+                completed, unstable, terminated = sim.simulate(candidates[ids, t], ids, sync=kind not in ("dense", "sparse"))
                 steps += len(ids)
                 for i, c, u, term in zip(ids.tolist(), completed.tolist(), unstable.tolist(), terminated.tolist()):
                     alive[i] = self._score_step(ctx, i, envs[i], t, c, u, term)

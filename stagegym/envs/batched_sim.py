@@ -169,10 +169,17 @@ class BatchedSim:
                 sh.physics[k].load(j, env.data)
                 sh.hooks[k].after_reset(j)
 
-    def simulate(self, actions: np.ndarray, ids: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def simulate(
+        self, actions: np.ndarray, ids: np.ndarray | None = None, *, sync: bool = True
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """One control step of twins ``ids`` (default: all) with ``actions`` (one float64 row each, inside
         the action box); returns per twin the stage completed (-1 if none), whether the physics diverged
-        and whether the task is now complete."""
+        and whether the task is now complete.
+
+        ``sync=False``: a family whose batched hooks track the stages on the batch's rows (Push a Ball) then
+        leaves the twins' own ``MjData`` behind, which saves a copy of each per step; their ``stage`` and
+        ``potential`` stay current, but what reads their physics (``observe()``, ``ground_truth()``, a
+        reward of the twin) must call :meth:`sync` first. Other families copy every step either way."""
         if self.closed:
             raise RuntimeError("BatchedSim is closed.")
         ids = np.arange(len(self.envs)) if ids is None else np.asarray(ids)
@@ -197,12 +204,23 @@ class BatchedSim:
             return local
 
         def post(k: int, local: np.ndarray) -> None:
-            start, phys = sh.slices[k].start, sh.physics[k]
+            start, phys, hooks = sh.slices[k].start, sh.physics[k], sh.hooks[k]
+            if hooks.tracks and sh.fused:
+                cs, us = hooks.track(local)
+                phys.mark_stale(local)
+                tracked = zip(cs.tolist(), us.tolist())
+            else:
+                tracked = None
             for row, j in zip(rows(k, local), local.tolist()):
                 env = self.envs[start + j]
-                phys.fetch(j, env.data)
-                env._tick += 1
-                c, u = env._track_step()
+                if tracked is None:
+                    phys.fetch(j, env.data)
+                    env._tick += 1
+                    c, u = env._track_step()
+                else:
+                    c, u = next(tracked)
+                    if sync:
+                        phys.sync(j, env.data)
                 done = env._stage == env._num_stages
                 if done or u:
                     env._needs_reset = True
@@ -210,6 +228,15 @@ class BatchedSim:
 
         sh.step(pre, post, self.frame_skip)
         return completed, unstable, terminated
+
+    def sync(self, ids: np.ndarray | None = None) -> None:
+        """Bring the ``MjData`` of twins ``ids`` (default: all) up to date after ``simulate(..., sync=False)``."""
+        ids = np.arange(len(self.envs)) if ids is None else np.asarray(ids)
+        sh = self._shards
+        for k in range(len(sh.slices)):
+            start = sh.slices[k].start
+            for j in sh.local(k, ids).tolist():
+                sh.physics[k].sync(j, self.envs[start + j].data)
 
     def close(self) -> None:
         if self.closed:

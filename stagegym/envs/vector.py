@@ -52,6 +52,10 @@ class BatchedHooks:
     current physics of each (fetched after every step); ``shard.batch`` binds the rows as arrays.
     """
 
+    #: whether :meth:`track` tracks the stages of all the shard's envs on the batch's rows (then the stepped
+    #: envs' ``MjData`` are not copied out after each step, see ``PhysicsShard.mark_stale``)
+    tracks = False
+
     def __init__(self, envs: Sequence[StageEnv]) -> None:
         self.envs = list(envs)
         self.shard: PhysicsShard | None = None
@@ -77,6 +81,13 @@ class BatchedHooks:
         envs = self.envs
         for row, j in enumerate(ids.tolist()):
             out[row] = envs[j]._state_obs()
+
+    def track(self, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """With :attr:`tracks`: what ``StageEnv._track_step`` does after a step, for the envs ``ids`` at once and
+        from the shard's rows (step count, divergence check, stage tracking, potential, each written back into
+        its env); returns the stage completed (-1 if none) and whether the physics diverged, per env of ``ids``.
+        It must equal the per-env ``_track_step`` bit for bit."""
+        raise NotImplementedError(f"{type(self).__name__} does not track stages on the rows (tracks = False)")
 
     def after_reset(self, j: int) -> None:
         """Env ``j`` was just reset (a subclass refreshes what it keeps per env)."""
@@ -123,8 +134,8 @@ class StageVectorEnv(VectorEnv):
             raise ValueError("autoreset_mode=DISABLED is not supported; use NEXT_STEP (default) or SAME_STEP.")
         self.num_envs = int(num_envs)
         self.autoreset_mode = mode
-        self.envs: list[StageEnv] = [env_class(**env_kwargs) for _ in range(self.num_envs)]
-        first = self.envs[0]
+        self._envs: list[StageEnv] = [env_class(**env_kwargs) for _ in range(self.num_envs)]
+        first = self._envs[0]
         self.task = first.task
         self.max_episode_steps = int(max_episode_steps if max_episode_steps is not None else first.task.max_episode_steps)
         self.render_mode = first.render_mode
@@ -139,7 +150,7 @@ class StageVectorEnv(VectorEnv):
         # MuJoCo's threads), pixel frames rendered by one worker process per thread (RenderPool); a family
         # that steps its own physics: each shard on its own thread, rendering included (see Shards)
         pixels = first.obs_mode != "state"
-        sh = Shards.build(self.envs, num_threads)
+        sh = Shards.build(self._envs, num_threads)
         self._sh = sh
         self._slices, self._shards, self._hooks = sh.slices, sh.physics, sh.hooks
         self.num_threads = sh.threads
@@ -170,7 +181,10 @@ class StageVectorEnv(VectorEnv):
         self._extra_info: dict[int, dict[str, Any]] = {}
         #: the family reports the base class's info keys only, so a step writes them into the arrays directly
         self._plain_info = type(first)._info is StageEnv._info
-        self._shard_envs = [self.envs[s] for s in self._slices]
+        #: the family's hooks track the stages on the batch's rows: a step copies no env's MjData back out, and
+        #: ``envs``, ``call``, ``get_attr``, ``set_attr`` and ``render`` bring them up to date first (``_sync``)
+        self._row_tracking = bool(sh.fused and sh.hooks[0].tracks and self._plain_info and (not pixels or self._render is not None))
+        self._shard_envs = [self._envs[s] for s in self._slices]
         self._all_ids = [np.arange(s.stop - s.start, dtype=np.int32) for s in self._slices]
         dim = int(first._state_dim()) if self._state_in_obs else 0  # one state buffer per shard: shards may run on threads of their own
         self._state_bufs = [np.empty((s.stop - s.start, dim), dtype=np.float32) for s in self._slices]
@@ -235,11 +249,12 @@ class StageVectorEnv(VectorEnv):
             gym.logger.warn("StageVectorEnv.render() called without a render_mode; pass render_mode='rgb_array'.")
             return None
         frames: list[Any] = [None] * self.num_envs
+        self._sync()
 
         def shard(k: int) -> None:
             s = self._slices[k]
             for i in range(s.start, s.stop):
-                frames[i] = self.envs[i].render()
+                frames[i] = self._envs[i].render()
 
         self._sh.each(shard)
         return tuple(frames)
@@ -250,7 +265,7 @@ class StageVectorEnv(VectorEnv):
             return
 
         def shard(k: int) -> None:  # GL contexts are freed on the thread that made them current
-            for env in self.envs[self._slices[k]]:
+            for env in self._envs[self._slices[k]]:
                 env.close()
 
         try:
@@ -272,6 +287,21 @@ class StageVectorEnv(VectorEnv):
         """Python worker threads still running (pixel envs; 0 after ``close()``). MuJoCo's own threads of
         a state env are freed by ``close()`` too."""
         return self._sh.threads_alive
+
+    @property
+    def envs(self) -> list[StageEnv]:
+        """The envs themselves, each ``MjData`` up to date (see ``_sync``)."""
+        self._sync()
+        return self._envs
+
+    def _sync(self) -> None:
+        """Copy out the ``MjData`` of the envs stepped on the rows since they were last read (row tracking)."""
+        if not self._row_tracking or self.closed:
+            return
+        for shard, envs in zip(self._shards, self._shard_envs):
+            if shard.stale.any():
+                for j in np.flatnonzero(shard.stale).tolist():
+                    shard.sync(j, envs[j].data)
 
     def call(self, name: str, *args: Any, **kwargs: Any) -> tuple[Any, ...]:
         """Call method ``name`` (or read attribute ``name``) of every env (on the caller's thread)."""
@@ -299,7 +329,7 @@ class StageVectorEnv(VectorEnv):
             self._reset_one(k, i, seeds[i])
 
     def _reset_one(self, k: int, i: int, seed: int | None) -> None:
-        env = self.envs[i]
+        env = self._envs[i]
         j = i - self._slices[k].start
         obs, info = env.reset(seed=seed)
         self._shards[k].load(j, env.data)
@@ -332,12 +362,17 @@ class StageVectorEnv(VectorEnv):
         shard, hooks, envs = self._shards[k], self._hooks[k], self._shard_envs[k]
         if len(ids):
             local = ids.tolist()
-            tracked = []
-            for j in local:
-                env = envs[j]
-                shard.fetch(j, env.data)
-                env._tick += 1
-                tracked.append(env._track_step())
+            if self._row_tracking:  # every env's stages on the rows at once; their MjData stay behind
+                completed, unstable = hooks.track(ids)
+                shard.mark_stale(ids)
+                tracked = list(zip(completed.tolist(), unstable.tolist()))
+            else:
+                tracked = []
+                for j in local:
+                    env = envs[j]
+                    shard.fetch(j, env.data)
+                    env._tick += 1
+                    tracked.append(env._track_step())
             state_rows = None
             if self._state_in_obs:
                 state_rows = self._state_bufs[k][: len(local)]
@@ -414,11 +449,11 @@ class StageVectorEnv(VectorEnv):
     # ------------------------------------------------------------------ helpers
     @property
     def _state_in_obs(self) -> bool:
-        return self.envs[0].obs_mode in ("state", "pixels+state")
+        return self._envs[0].obs_mode in ("state", "pixels+state")
 
     @property
     def single_state_dim(self) -> int:
-        return int(self.envs[0]._state_dim())
+        return int(self._envs[0]._state_dim())
 
     def _shard_of(self, i: int) -> int:
         for k, s in enumerate(self._slices):

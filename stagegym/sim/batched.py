@@ -39,6 +39,10 @@ class PhysicsShard:
     write: :meth:`push` copies its state row (controls, mocap poses, ... and the warm start) in,
     :meth:`fetch` copies the whole stepped ``MjData`` back out (Push a Ball: 7.6 us alone, ~17 us per env
     right after a batch step of 32, its caches cold).
+
+    A family whose batched hooks track stages on the rows themselves (``BatchedHooks.tracks``) skips that
+    copy: :meth:`mark_stale` notes which envs' ``MjData`` lag behind their rows, and :meth:`sync` copies
+    them out only when something reads them (a render, a method call on the env, a planner's reward).
     """
 
     def __init__(self, models: Sequence[mujoco.MjModel], nthread: int = 1) -> None:
@@ -51,6 +55,8 @@ class PhysicsShard:
         self.batch = mujoco.batch.Batch(self.models[0], nsim=len(self.models), nthread=self.nthread, persistent=True)
         self.batch.set_models(self.models)
         self.state = self.batch.state  # (n, nstate) live rows, mjSTATE_INTEGRATION
+        #: per simulation: its env's MjData lags behind the row (see mark_stale)
+        self.stale = np.zeros(len(self.models), dtype=np.bool_)
 
     def __len__(self) -> int:
         return len(self.models)
@@ -59,6 +65,7 @@ class PhysicsShard:
         """Make simulation ``j`` a copy of ``data`` just after ``mj_forward`` (a fresh episode): the next
         :meth:`step` starts with ``mj_step2``, as the single env's does."""
         ids = np.array([j], dtype=np.int32)
+        self.stale[j] = False
         self.batch.reset(ids, stage=_NONE)
         mujoco.mj_getState(self.models[j], data, self.state[j], STATE_SPEC)
         self.batch.forward(ids, stage=_VEL)
@@ -77,6 +84,16 @@ class PhysicsShard:
     def fetch(self, j: int, data: mujoco.MjData) -> None:
         """Copy simulation ``j``'s whole ``MjData`` into ``data``."""
         self.batch.get_data(j, data)
+
+    def mark_stale(self, ids: np.ndarray) -> None:
+        """The envs ``ids`` stepped without :meth:`fetch`: their ``MjData`` lag behind the rows until :meth:`sync`."""
+        self.stale[ids] = True
+
+    def sync(self, j: int, data: mujoco.MjData) -> None:
+        """Bring ``data`` (env ``j``'s own ``MjData``) up to its row if it lags behind (a no-op otherwise)."""
+        if self.stale[j]:
+            self.batch.get_data(j, data)
+            self.stale[j] = False
 
     def close(self) -> None:
         """Free the batch and its threads (the shard is unusable afterwards)."""
@@ -107,6 +124,9 @@ class OwnPhysics:
             self.envs[j]._simulate()
 
     def fetch(self, j: int, data: mujoco.MjData) -> None:
+        """Nothing to copy: the env's own data is the simulation."""
+
+    def sync(self, j: int, data: mujoco.MjData) -> None:
         """Nothing to copy: the env's own data is the simulation."""
 
     def close(self) -> None:

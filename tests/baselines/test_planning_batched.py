@@ -92,3 +92,39 @@ def test_batched_sim_matches_simulate_and_closes():
         sim.simulate(acts[0], None)
     with pytest.raises(ValueError, match="threads"):
         CEMConfig(threads=2, lean=False).validate()
+
+
+def test_batched_sim_without_sync_keeps_stages_and_potentials_and_syncs_on_demand():
+    """Push a Ball's twins track their stages on the batch's rows: with ``sync=False`` their MjData stay behind
+    while stage and potential stay exact; ``sync()`` brings the MjData up to the single env's."""
+    env = gym.make("stagegym/PushBall-v0", reward_type="dense").unwrapped
+    env.reset(seed=5)
+    root = env.get_state()
+    sim = BatchedSim(env, 2, num_threads=2)
+    twin = env.copy()
+    expert_env = gym.make("stagegym/PushBall-v0", reward_type="dense").unwrapped
+    obs, _ = expert_env.reset(seed=5)
+    expert = expert_env.expert(seed=0)
+    acts = np.zeros((30, 2, 5))
+    for t in range(30):  # candidate 0 follows the expert (it completes stages), candidate 1 acts at random
+        acts[t, 0] = expert.act(obs)
+        obs, *_ = expert_env.step(acts[t, 0])
+    acts[:, 1] = np.random.default_rng(2).uniform(-1, 1, (30, 5))
+    sim.set_state(root)
+    try:
+        for i in range(2):
+            twin.set_state(root)
+            completed = []
+            for t in range(30):
+                expected = twin.simulate(acts[t, i])
+                got = sim.simulate(acts[t, i : i + 1], np.array([i]), sync=False)
+                assert (got[0][0], got[1][0], got[2][0]) == tuple(expected)
+                assert (sim.envs[i].stage, sim.envs[i].potential) == (twin.stage, twin.potential)
+                completed.append(expected[0])
+            if i == 0:
+                assert max(completed) >= 0  # the expert candidate passed a stage on the rows
+            assert sim.envs[i].data.time < twin.data.time  # behind its row
+            sim.sync(np.array([i]))
+            np.testing.assert_array_equal(sim.envs[i].get_state(), twin.get_state())
+    finally:
+        sim.close()

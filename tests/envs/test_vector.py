@@ -386,6 +386,45 @@ def test_a_diverging_env_truncates_alone():
         ref.close()
 
 
+def test_push_tracks_its_stages_on_the_rows_and_brings_the_envs_up_to_date_when_read():
+    """Push a Ball's hooks track the stages of all its envs on the batch's rows: a step copies no env's MjData
+    back out, and reading the envs (``envs``, ``call``, ``render``) first copies the ones behind."""
+    batched, ref = make_pair("stagegym/PushBall-v0", 3)
+    venv = batched.unwrapped
+    try:
+        assert venv._row_tracking
+        batched.reset(seed=4)
+        ref.reset(seed=4)
+        shard = venv._shards[0]
+        assert not shard.stale.any()  # a reset leaves each env's MjData current
+        acts = np.random.default_rng(3).uniform(-1, 1, (15, 3, 5)).astype(np.float32)
+        for a in acts:
+            out_b, out_r = batched.step(a), ref.step(a)
+            assert_same(out_b, out_r, "step")
+        assert shard.stale.tolist() == [True, True, True]  # stepped on the rows alone
+        positions = venv.call("ball_pos")
+        assert not shard.stale.any()
+        for i in range(3):
+            np.testing.assert_array_equal(positions[i], ref.envs[i].unwrapped.ball_pos())
+            for field in ("qpos", "qvel", "xpos", "site_xpos", "qacc_warmstart"):
+                np.testing.assert_array_equal(getattr(venv._envs[i].data, field), getattr(ref.envs[i].unwrapped.data, field), err_msg=field)
+        batched.step(acts[0])
+        assert shard.stale.all() and venv.envs[1].data.time == ref.envs[1].unwrapped.data.time + 0.05 and not shard.stale.any()
+    finally:
+        batched.close()
+        ref.close()
+
+
+def test_push_falls_back_to_copying_without_mujocos_autoreset():
+    """The row tracking reads a divergence from MuJoCo's automatic reset; a model without it copies every env."""
+    from stagegym.envs.abb.batched import PushBatchedHooks
+
+    envs = [PushBallEnv() for _ in range(2)]
+    assert PushBatchedHooks(envs).tracks
+    envs[0].model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_AUTORESET)
+    assert not PushBatchedHooks(envs).tracks
+
+
 def os_threads() -> int:
     """Threads of this process as the kernel counts them (MuJoCo's own pool included)."""
     return len(os.listdir("/proc/self/task"))

@@ -12,13 +12,16 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
+import mujoco
 import numpy as np
 
-from stagegym.envs.abb.kernels import arm_apply, arm_obs
+from stagegym.envs.abb.kernels import arm_apply, arm_obs, push_track
+from stagegym.envs.base import StageEnv
 from stagegym.envs.vector import BatchedHooks
 
 if TYPE_CHECKING:
     from stagegym.envs.abb.base import AbbDeskEnv
+    from stagegym.envs.abb.push_ball import PushBallEnv
     from stagegym.sim.batched import PhysicsShard
 
 
@@ -57,6 +60,80 @@ class AbbBatchedHooks(BatchedHooks):
         qpos, _, site_xpos, site_xmat, _, _ = self._rows
         buf = np.empty((len(ids), out.shape[1]), dtype=np.float64)
         arm_obs(ids.astype(np.int64, copy=False), buf, self.ee, qpos, self._qvel, site_xpos, site_xmat, self._targets, *self._obs_args)
-        for row, j in enumerate(ids.tolist()):
-            envs[j]._task_obs_into(buf[row, 24:])
+        self.task_obs(ids, buf[:, 24:])
         out[:] = buf.astype(np.float32)
+
+    def task_obs(self, ids: np.ndarray, out: np.ndarray) -> None:
+        """The task's observation terms of the envs ``ids`` into the rows of ``out`` (here: each env's own)."""
+        envs = self.envs
+        for row, j in enumerate(ids.tolist()):
+            envs[j]._task_obs_into(out[row])
+
+
+class PushBatchedHooks(AbbBatchedHooks):
+    """Push a Ball's hooks: the arm's, plus the stage tracking and the task's observation terms of all the
+    shard's envs on the batch's rows (``kernels.push_track``, the code the single env runs on its one-row
+    views), so a step copies no env's ``MjData`` back out."""
+
+    tracks = True
+
+    def __init__(self, envs: list[PushBallEnv]) -> None:
+        super().__init__(envs)
+        first = envs[0]
+        if type(first)._after_physics is not StageEnv._after_physics:
+            raise TypeError(f"{type(first).__name__} has an _after_physics hook, which PushBatchedHooks.track does not run.")
+        m = first.model
+        # the divergence check reads MuJoCo's automatic reset of a diverged simulation (see kernels.push_track):
+        # without it (a model that disables it) each env's warning counters are read instead, after a copy
+        self.tracks = not m.opt.disableflags & int(mujoco.mjtDisableBit.mjDSBL_AUTORESET)
+        self._elapsed = (first.frame_skip - 0.5) * float(m.opt.timestep)
+        self._time0 = np.zeros(len(self.envs))  # each env's clock before the step (set in apply_actions)
+        self._task = np.zeros((len(self.envs), 7))  # each env's episode constants, one row each
+        for j, env in enumerate(self.envs):
+            env.use_task_row(self._task[j : j + 1])
+        self._push_ids, self._push_consts = first._push_ids, first._push_consts
+        self._ball, self._ball_dof, self._target = int(first._ball), int(first._ball_dadr), int(first._target_mocap)
+        self._num_stages = int(first._num_stages)
+
+    def bind(self, shard: PhysicsShard) -> None:
+        super().bind(shard)
+        b = shard.batch
+        self._xpos, self._mocap, self._time = b.bind("xpos"), b.bind("mocap_pos"), b.bind("time")
+
+    def close(self) -> None:
+        super().close()
+        self._xpos = self._mocap = self._time = None
+
+    def apply_actions(self, ids: np.ndarray, actions: np.ndarray) -> None:
+        super().apply_actions(ids, actions)
+        self._time0[: len(ids)] = self._time[ids]
+
+    def task_obs(self, ids: np.ndarray, out: np.ndarray) -> None:
+        """Ball position and velocity, target and the ball's start (``PushBallEnv._task_obs``) from the rows."""
+        v = self._ball_dof
+        out[:, 0:3] = self._xpos[ids, self._ball]
+        out[:, 3:6] = self._qvel[ids, v : v + 3]
+        out[:, 6:9] = self._mocap[ids, self._target]
+        out[:, 9:12] = self._task[ids, :3]
+
+    def track(self, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        envs, local = self.envs, ids.tolist()
+        stage = np.array([envs[j]._stage for j in local], dtype=np.int64)
+        completed = np.empty(len(local), dtype=np.int64)
+        unstable = np.empty(len(local), dtype=np.bool_)
+        potential = np.empty(len(local))
+        qpos, _, site_xpos, _, _, _ = self._rows
+        push_track(
+            ids.astype(np.int64, copy=False), stage, self._num_stages, self._time, self._time0[: len(local)], self._elapsed, qpos, self._qvel,
+            self._xpos, self._mocap, site_xpos, self._task, self._push_ids, self._push_consts, completed, unstable, potential,
+        )  # fmt: skip
+        for r, (j, c, u) in enumerate(zip(local, completed.tolist(), unstable.tolist())):
+            env = envs[j]
+            env._tick += 1
+            env._elapsed += 1  # its warning count (_divergence_seen) is read again at the reset a divergence brings
+            if not u:
+                if c >= 0:
+                    env._stages_done[c] = True
+                    env._stage = c + 1
+                env._potential = float(potential[r])
+        return completed, unstable

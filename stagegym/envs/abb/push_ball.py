@@ -7,6 +7,7 @@ import math
 import mujoco
 import numpy as np
 
+from stagegym.envs.abb import kernels as K
 from stagegym.envs.abb.base import PROP_CONAFFINITY, PROP_CONTYPE, AbbDeskEnv, add_target_marker, desk_task, wrap_angle
 from stagegym.envs.abb.expert import CLOSED, Phase, ScriptedExpert
 from stagegym.spec import Stage
@@ -58,6 +59,12 @@ class PushBallEnv(AbbDeskEnv):
     )
     task_obs_dim = 12
 
+    @classmethod
+    def _batched_hooks(cls) -> type:
+        from stagegym.envs.abb.batched import PushBatchedHooks  # imports the vector env: only when batched
+
+        return PushBatchedHooks
+
     # ---------------------------------------------------------------- model
     def _add_props(self, spec: mujoco.MjSpec) -> None:
         ball = spec.worldbody.add_body(name="ball", pos=[0.0, 0.0, BALL_R])
@@ -88,11 +95,27 @@ class PushBallEnv(AbbDeskEnv):
         self._ball_qadr = self.model.joint("ball_x").qposadr[0]  # x, y, z slides are consecutive
         self._ball_dadr = self.model.joint("ball_x").dofadr[0]
         self._target_mocap = self.model.body("ball_target").mocapid[0]
-        self._start = np.zeros(3)
-        self._frame = (1.0, 0.0, 0.0, 0.0)
-        self._start_memo: tuple[int, float, float] = (-1, 0.0, 0.0)
+        ids = np.zeros(6, dtype=np.int64)
+        ids[K.P_BALL], ids[K.P_BALL_DOF], ids[K.P_TARGET] = self._ball, self._ball_dadr, self._target_mocap
+        ids[K.P_TCP], (ids[K.P_FINGER_L], ids[K.P_FINGER_R]) = self.arm.h.tcp, self.arm.h.finger_qpos
+        consts = {"TARGET_TOL": TARGET_TOL, "START_TOL": START_TOL, "RETRACT_Z": RETRACT_Z, "PUSH_Z": PUSH_Z}
+        self._push_ids, self._push_consts = ids, np.array([consts[c] for c in K.P_CONSTS])
+        d = self.data
+        #: one-row views of the data the stage kernels read (``stagegym.envs.abb.kernels.push_predicate``)
+        self._stage_rows = (d.qpos[None], d.qvel[None], d.xpos[None], d.mocap_pos[None], d.site_xpos[None])
+        self.use_task_row(np.zeros((1, 7)))
+
+    def use_task_row(self, row: np.ndarray) -> None:
+        """Keep the episode's constants (the ball's start, the push line and the start pose: ``kernels.P_SX``..)
+        in ``row``, a (1, 7) array (the batched vector env passes a row of its own array; the values move along)."""
+        old = self.__dict__.get("_task_row")
+        if old is not None:
+            row[:] = old
+        self._task_row = row
+        self._start = row[0, :3]
         d, v = self.data, self._ball_dadr
         self._obs_views = (d.xpos[self._ball], d.qvel[v : v + 3], d.mocap_pos[self._target_mocap], self._start)
+        self._stage_args = (*self._stage_rows, row, self._push_ids, self._push_consts)
 
     def _reset_task(self, rng: np.random.Generator) -> None:
         ball_xy = np.array([rng.uniform(0.3, 0.36), rng.uniform(-0.08, 0.08)])
@@ -104,7 +127,7 @@ class PushBallEnv(AbbDeskEnv):
         self.data.qpos[q : q + 3] = [*ball_xy, 0.0]
         self.data.mocap_pos[self._target_mocap] = [*target_xy, 0.0]
         self._start[:] = (*ball_xy, BALL_R)
-        self._frame = self._compute_push_frame()
+        self._set_push_frame()
 
     # ---------------------------------------------------------------- readings
     def ball_pos(self) -> np.ndarray:
@@ -136,80 +159,35 @@ class PushBallEnv(AbbDeskEnv):
 
     def _set_task_extra_state(self, extra: np.ndarray) -> None:
         self._start[:] = extra[:3]
-        self._frame = self._compute_push_frame()
+        self._set_push_frame()
 
     # ---------------------------------------------------------------- stages
-    # These run every step (predicate and shaping): plain float math on Python floats, no small arrays.
-    def _ball_err(self) -> float:
-        bx, by, _ = self.data.xpos[self._ball].tolist()
-        tx, ty, _ = self.data.mocap_pos[self._target_mocap].tolist()
-        return math.hypot(bx - tx, by - ty)
-
-    def _ball_on_target(self) -> bool:
-        d = self._ball_dadr
-        return self._ball_err() <= TARGET_TOL and math.hypot(*self.data.qvel[d : d + 3].tolist()) < 0.02
-
-    def _push_frame(self) -> tuple[float, float, float, float]:
-        """The push line's unit vector (ux, uy) and the start pose's x, y (floats; see push_dir, start_pose).
-        Fixed for an episode (start and target do not move): computed at reset and set_state."""
-        return self._frame
-
-    def _compute_push_frame(self) -> tuple[float, float, float, float]:
+    # These run every step: compiled kernels on one-row views of the data, the very code the batched vector env
+    # runs on the rows of its batch (stagegym.envs.abb.kernels.push_track), so both track stages bit for bit.
+    def _set_push_frame(self) -> None:
+        """The push line's unit vector and the start pose's x, y into the task row: fixed for an episode (start
+        and target do not move), set at reset and set_state."""
         tx, ty, _ = self.data.mocap_pos[self._target_mocap].tolist()
         sx, sy, _ = self._start.tolist()
         vx, vy = tx - sx, ty - sy
         norm = max(math.hypot(vx, vy), 1e-9)
         ux, uy = vx / norm, vy / norm
-        return ux, uy, sx - BACKOFF * ux, sy - BACKOFF * uy
+        self._task_row[0, K.P_UX :] = (ux, uy, sx - BACKOFF * ux, sy - BACKOFF * uy)
 
-    def _tool_behind_ball(self) -> bool:
-        tx, ty, tz = self.data.site_xpos[self.arm.h.tcp].tolist()
+    def _ball_err(self) -> float:
+        """The ball's distance to the target in the desk plane (what ``push`` and ``retract`` ask of it)."""
         bx, by, _ = self.data.xpos[self._ball].tolist()
-        rx, ry = bx - tx, by - ty
-        ux, uy, _, _ = self._push_frame()
-        along = rx * ux + ry * uy
-        across = abs(rx * uy - ry * ux)
-        return 0.0 <= along <= 0.09 and across <= 0.03 and tz <= 0.05
-
-    def _moved(self) -> float:
-        bx, by, _ = self.data.xpos[self._ball].tolist()
-        sx, sy, _ = self._start.tolist()
-        return math.hypot(bx - sx, by - sy)
-
-    def _to_start_pose(self) -> float:
-        tx, ty, tz = self.data.site_xpos[self.arm.h.tcp].tolist()
-        _, _, px, py = self._push_frame()
-        return math.sqrt((tx - px) ** 2 + (ty - py) ** 2 + (tz - PUSH_Z) ** 2)
-
-    def _start_terms(self) -> tuple[float, float]:
-        """(_moved(), _to_start_pose()) of the current physics state: stage 0's predicate and shaping both ask."""
-        memo = self._start_memo
-        if memo[0] != self._tick:
-            memo = self._start_memo = (self._tick, self._moved(), self._to_start_pose())
-        return memo[1], memo[2]
+        tx, ty, _ = self.data.mocap_pos[self._target_mocap].tolist()
+        return math.hypot(bx - tx, by - ty)
 
     def _stage_predicate(self, stage: int) -> bool:
-        if stage == 0:
-            moved, to_start = self._start_terms()
-            return moved < 0.01 and self.arm.opening() < 0.01 and to_start <= START_TOL
-        if stage == 1:
-            return self._ball_on_target() and self._tool_behind_ball()
-        return self._ball_on_target() and float(self.data.site_xpos[self.arm.h.tcp][2]) >= RETRACT_Z
+        return K.push_predicate(stage, 0, *self._stage_args)
 
     def _stage_progress(self, stage: int) -> float:
-        if stage == 0:
-            # reaching the start pose counts only while the ball is still where it was
-            moved, to_start = self._start_terms()
-            return (1.0 - math.tanh(8.0 * to_start)) * max(0.0, 1.0 - moved / 0.01)
-        if stage == 1:
-            tx, ty, _ = self.data.mocap_pos[self._target_mocap].tolist()
-            sx, sy, _ = self._start.tolist()
-            total = math.hypot(tx - sx, ty - sy)
-            return max(0.0, 1.0 - self._ball_err() / max(total, 1e-9)) * 0.99
-        # raising the arm counts only with the ball left on the target
-        on_target = float(self._ball_err() <= TARGET_TOL)
-        tz = float(self.data.site_xpos[self.arm.h.tcp][2])
-        return on_target * min(max(tz - PUSH_Z, 0.0) / (RETRACT_Z - PUSH_Z), 1.0)
+        return K.push_progress(stage, 0, *self._stage_args)
+
+    def _compute_potential(self) -> float:
+        return K.push_potential(self._stage, self._num_stages, 0, *self._stage_args)
 
     class Expert(ScriptedExpert):
         """Scripted Push a Ball expert: go behind the ball, push it along the line, lift away.
