@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING
 import mujoco
 import numpy as np
 
-from stagegym.envs.abb.kernels import arm_apply, arm_obs, push_track
+from stagegym.envs.abb.kernels import arm_apply, arm_obs, push_task_obs, push_track
 from stagegym.envs.base import StageEnv
 from stagegym.envs.vector import BatchedHooks
 
@@ -92,7 +92,6 @@ class PushBatchedHooks(AbbBatchedHooks):
         for j, env in enumerate(self.envs):
             env.use_task_row(self._task[j : j + 1])
         self._push_ids, self._push_consts = first._push_ids, first._push_consts
-        self._ball, self._ball_dof, self._target = int(first._ball), int(first._ball_dadr), int(first._target_mocap)
         self._num_stages = int(first._num_stages)
 
     def bind(self, shard: PhysicsShard) -> None:
@@ -110,11 +109,7 @@ class PushBatchedHooks(AbbBatchedHooks):
 
     def task_obs(self, ids: np.ndarray, out: np.ndarray) -> None:
         """Ball position and velocity, target and the ball's start (``PushBallEnv._task_obs``) from the rows."""
-        v = self._ball_dof
-        out[:, 0:3] = self._xpos[ids, self._ball]
-        out[:, 3:6] = self._qvel[ids, v : v + 3]
-        out[:, 6:9] = self._mocap[ids, self._target]
-        out[:, 9:12] = self._task[ids, :3]
+        push_task_obs(ids.astype(np.int64, copy=False), out, self._qvel, self._xpos, self._mocap, self._task, self._push_ids)
 
     def track(self, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         envs, local = self.envs, ids.tolist()

@@ -292,6 +292,21 @@ def push_progress(k, i, qpos, qvel, xpos, mocap_pos, site_xpos, task, ids, const
     return on_target * min(max(tz - consts[3], 0.0) / (consts[2] - consts[3]), 1.0)
 
 
+@njit(f"void({_I1}, {_F2}, {_R2}, {_R3}, {_R3}, {_R2}, {_I1})", cache=True)
+def push_task_obs(rows, out, qvel, xpos, mocap_pos, task, ids) -> None:
+    """Push a Ball's 12 task terms of each env ``rows[r]`` into ``out[r]``: ball position and linear velocity,
+    target position, the ball's start."""
+    b, v, t = ids[P_BALL], ids[P_BALL_DOF], ids[P_TARGET]
+    for r in range(rows.shape[0]):
+        i = rows[r]
+        o = out[r]
+        for k in range(3):
+            o[k] = xpos[i, b, k]
+            o[3 + k] = qvel[i, v + k]
+            o[6 + k] = mocap_pos[i, t, k]
+            o[9 + k] = task[i, P_SX + k]
+
+
 @njit(f"float64(int64, {_PUSH_ARGS})", cache=True)
 def push_potential(k, num_stages, i, qpos, qvel, xpos, mocap_pos, site_xpos, task, ids, consts) -> float:
     """``StageEnv``'s potential of env row ``i`` at stage ``k``: ``(k + progress) / num_stages``, the progress

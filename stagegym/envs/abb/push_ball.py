@@ -113,9 +113,10 @@ class PushBallEnv(AbbDeskEnv):
             row[:] = old
         self._task_row = row
         self._start = row[0, :3]
-        d, v = self.data, self._ball_dadr
-        self._obs_views = (d.xpos[self._ball], d.qvel[v : v + 3], d.mocap_pos[self._target_mocap], self._start)
+        d = self.data
         self._stage_args = (*self._stage_rows, row, self._push_ids, self._push_consts)
+        self._task_obs_args = (d.qvel[None], d.xpos[None], d.mocap_pos[None], row, self._push_ids)
+        self._task_out_rows, self._row0 = self._task_out[None], np.zeros(1, dtype=np.int64)
 
     def _reset_task(self, rng: np.random.Generator) -> None:
         ball_xy = np.array([rng.uniform(0.3, 0.36), rng.uniform(-0.08, 0.08)])
@@ -152,7 +153,9 @@ class PushBallEnv(AbbDeskEnv):
         return np.concatenate([self.ball_pos(), self.ball_vel(), self.target_pos(), self._start])
 
     def _task_obs_into(self, out: np.ndarray) -> None:
-        np.concatenate(self._obs_views, out=out)  # ball position and velocity, target, start (views bound once)
+        # ball position and velocity, target, start: the batched vector env's kernel, on one-row views
+        rows = self._task_out_rows if out is self._task_out else out[None]
+        K.push_task_obs(self._row0, rows, *self._task_obs_args)
 
     def _task_extra_state(self) -> np.ndarray:
         return self._start.copy()
