@@ -5,6 +5,10 @@ For each env (default: all of ``stagegym.env_ids()``) this runs the unwrapped st
 seeded random actions three ways:
 
 1. clean: ``env.step`` time with only the MuJoCo stepping calls timed (best of 3 runs);
+   and the same steps' physics run back to back (the env's ``_simulate`` with the recorded controls and
+   nothing between the steps): the physics takes longer inside ``env.step`` than back to back, because the
+   Python between the steps evicts what it had cached, which bounds ``env.step`` / raw physics below 1 even
+   with no Python at all;
 2. instrumented: the env's step hooks (``_check_action``, ``_apply_action``, ``_get_obs``, ...)
    and a few hot library calls (``mujoco.mj_step``, ``np.linalg.pinv``, ``np.isin``, ...) are
    wrapped in timers; each row is the inclusive time per env step (a nested row's time is also
@@ -136,6 +140,30 @@ def run(env, actions, seed: int) -> float:
     return total / len(actions)
 
 
+def back_to_back_physics(env, actions, seed: int) -> float:
+    """Seconds per step of the same steps' physics (the env's own ``_simulate``, the same controls, the same
+    episode starts) run back to back with nothing but the control write between them: what the physics costs
+    with warm caches, against its time inside ``env.step``, where the Python of the step runs in between."""
+    env.reset(seed=seed)
+    episodes: list[tuple[np.ndarray, list[np.ndarray]]] = [(env.get_state(), [])]
+    for a in actions:
+        _, _, terminated, truncated, _ = env.step(a)
+        episodes[-1][1].append(env.data.ctrl.copy())
+        if terminated or truncated:
+            env.reset()
+            episodes.append((env.get_state(), []))
+    total, d = 0.0, env.data
+    for start, ctrls in episodes:
+        env.set_state(start)
+        for c in ctrls:
+            d.ctrl[:] = c
+            t0 = time.perf_counter()
+            env._simulate()
+            total += time.perf_counter() - t0
+    env.reset(seed=seed)
+    return total / len(actions)
+
+
 def wrapper_overhead_us() -> float:
     t = Timer("noop", lambda: None)
     Timer.active = True
@@ -168,6 +196,7 @@ def profile_env(env_id: str, steps: int, seed: int, use_cprofile: bool, top: int
         if best is None or step_s < best[0]:
             best = (step_s, physics_s)
     clean, mj_step_us = best[0] * 1e6, best[1] * 1e6
+    warm_us = min(back_to_back_physics(env, actions, seed) for _ in range(3)) * 1e6
 
     top_names, nested_names = list(TOP_HOOKS), list(NESTED)
     if hasattr(env, "_simulate"):  # physics wrapped in a hook of its own: its MuJoCo calls are nested
@@ -184,6 +213,9 @@ def profile_env(env_id: str, steps: int, seed: int, use_cprofile: bool, top: int
     print(f"clean env.step         {clean:8.1f} us/step  ({1e6 / clean:.0f} steps/s)")
     print(f"  of which physics     {mj_step_us:8.1f} us/step  (mj_step/mj_step1/mj_step2; physics/step = {mj_step_us / clean:.3f})")
     print(f"  overhead beyond it   {clean - mj_step_us:8.1f} us/step")
+    print(f"the same physics back to back {warm_us:8.1f} us/step  (nothing between the steps; inside env.step it takes "
+          f"{100 * (mj_step_us / warm_us - 1):+.1f} %: the step's Python evicts what the physics had cached;\n"
+          f"  so env.step / raw physics is at most {warm_us / mj_step_us:.3f} even with no Python at all, and {warm_us / clean:.3f} as it is)")
     print(f"instrumented env.step  {instrumented:8.1f} us/step  (timer cost ~{over:.2f} us/call)")
     print(f"{'hook':28} {'calls/step':>10} {'us/step':>9} {'% of clean step':>16}")
     top_sum = 0.0

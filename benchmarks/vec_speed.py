@@ -5,6 +5,11 @@ What is measured (steps/s in total over all envs, random actions, episodes reset
 ratio to a figure of the same run, with the core count and the ``uptime`` load average beside it:
 
 * ``one``: one ``gym.make`` env (state obs), the reference of the ratios ``vs_one``;
+* ``raw physics, all cores``: the same model's raw MuJoCo physics of N envs (no env layer) in one
+  ``mujoco.batch`` on all cores against one thread: what the machine's cores gave the physics at that
+  moment, the bound of the batched figure measured right after it. On the 2-core AMD machine two
+  threads of raw physics gave anywhere from 1.0x to 1.95x within minutes (other tenants of the host),
+  so a batched figure is to be read against this one;
 * ``batched N``: ``gym.make_vec(id, num_envs=N, vectorization_mode="vector_entry_point")`` (one process,
   the physics of all N in one ``mujoco.batch`` on one MuJoCo thread per core; pixel frames rendered by one
   worker process per core), N = 2, 4, 8, 16;
@@ -139,6 +144,46 @@ class Vector:
         self.venv.close()
 
 
+class RawPhysics:
+    """The hardware's own ceiling: MuJoCo's raw physics of ``n`` envs (no env layer at all), one control
+    step of ``frame_skip`` substeps each, in one ``mujoco.batch`` on ``threads`` threads. Each simulation
+    starts from a state one seeded env reached after 30 random steps and gets fresh random controls every
+    chunk, so the contact load is the env's. ``threads=1`` against ``threads=cores`` in paired chunks is the
+    scaling the machine gave the physics at that moment, the bound for every batched figure beside it."""
+
+    def __init__(self, env_id: str, n: int, threads: int) -> None:
+        import mujoco.batch
+
+        env = gym.make(env_id).unwrapped
+        states = []
+        for i in range(n):
+            env.reset(seed=i)
+            for a in actions_for(env.action_space, 30, 100 + i):
+                env.step(a)
+            states.append(env.get_state()[: mujoco.mj_stateSize(env.model, mujoco.mjtState.mjSTATE_INTEGRATION)])
+        self.model, self.frame_skip, self.n = env.model, env.frame_skip, n
+        self.batch = mujoco.batch.Batch(self.model, nsim=n, nthread=threads, persistent=True)
+        self.batch.state[:] = np.asarray(states)
+        self.batch.forward(None)
+        self.ctrl = self.batch.bind("ctrl")
+        self.rng = np.random.default_rng(7)
+        lo, hi = self.model.actuator_ctrlrange.T
+        self.lo, self.hi = lo, hi
+        env.close()
+        self.chunk(5 * n)
+
+    def chunk(self, steps: int) -> float:
+        rounds = max(steps // self.n, 5)
+        self.ctrl[:] = self.rng.uniform(self.lo, self.hi, self.ctrl.shape)
+        t = time.perf_counter()
+        for _ in range(rounds):
+            self.batch.step(None, nstep=self.frame_skip)
+        return rounds * self.n / (time.perf_counter() - t)
+
+    def close(self) -> None:
+        self.batch = self.ctrl = None
+
+
 class Cem:
     def __init__(self, env_id: str, threads: int) -> None:
         from stagegym.baselines.planning import CEMConfig, CEMPlanner
@@ -179,14 +224,16 @@ def scaling_table(rows: list[dict], cores: int) -> list[str]:
     """The README's table: per N, the batched env beside its peers, as ratios to one env and to each peer."""
     by = {(r["what"], r["n"]): r for r in rows}
     out = [
-        "| envs | one env just before | batched | vs one env | Gymnasium AsyncVectorEnv | SB3 SubprocVecEnv | batched / async | batched / subproc | cores, load |",
-        "|---:|---:|---:|---:|---:|---:|---:|---:|---|",
+        "| envs | one env just before | batched | vs one env | raw physics, all cores vs 1 | Gymnasium AsyncVectorEnv | SB3 SubprocVecEnv | batched / async | batched / subproc | cores, load |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|",
     ]
     for n in sorted({r["n"] for r in rows if r["what"] == "batched"}):
         b, a, s = by[("batched", n)], by[("gymnasium async", n)], by[("sb3 subproc", n)]
         one = by[("one env (beside n)", n)]
+        raw = by.get(("raw physics, all cores", n))
+        ceiling = "" if raw is None else f"{raw['ratio']:.2f}"
         out.append(
-            f"| {n} | {one['steps_per_s']:,.0f} | {b['steps_per_s']:,.0f} | {b['ratio']:.2f} | {a['steps_per_s']:,.0f} ({a['ratio']:.2f}) | "
+            f"| {n} | {one['steps_per_s']:,.0f} | {b['steps_per_s']:,.0f} | {b['ratio']:.2f} | {ceiling} | {a['steps_per_s']:,.0f} ({a['ratio']:.2f}) | "
             f"{s['steps_per_s']:,.0f} ({s['ratio']:.2f}) | {by[('batched / async', n)]['ratio']:.2f} | "
             f"{by[('batched / subproc', n)]['ratio']:.2f} | {cores}, {b['loadavg_1min']} |"
         )
@@ -250,6 +297,9 @@ def main() -> None:
 
     ns = [int(x) for x in args.n.split(",")]
     for n in ns if "state" in parts else []:
+        t0 = time.perf_counter()
+        _, raw, ceiling = paired(lambda: RawPhysics(env_id, n, 1), lambda: RawPhysics(env_id, n, cores), args.steps, K)
+        record("raw physics, all cores", n, raw, ceiling, f"the same raw physics on 1 thread, {paired_of}", None, time.perf_counter() - t0)
         t0 = time.perf_counter()
         one, batched, ratio = paired(lambda: OneEnv(env_id), lambda: Vector(lambda: gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point"), n), args.steps, K)
         record("one env (beside n)", n, one, 1.0, "one env", None, 0.0)

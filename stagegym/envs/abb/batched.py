@@ -5,7 +5,10 @@ on the shard's ``mujoco.batch`` rows instead of one env's ``MjData``: the contro
 the shard's physics rows (no per-env state copy), and each env's controller memory lives in a row of one
 array here (``ArmController.use_state_row``). The same machine code runs for one env and for a batch, so a
 batched env's step equals a single env's bit for bit; ``tests/envs/test_vector.py`` checks it over episodes
-and resets. What stays per env: the task's own observation terms.
+and resets. What stays per env: the task's own observation terms and stage checks, except for Push a Ball
+(:class:`PushBatchedHooks`), whose stage tracking and task terms are compiled kernels over the rows too, so
+its batched step copies no env's ``MjData`` back out. Tetris and Kit Assembly check grasps on MuJoCo's contact
+list, which ``mujoco.batch`` does not bind as an array: their envs are copied out after each step.
 """
 
 from __future__ import annotations
