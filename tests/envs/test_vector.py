@@ -386,6 +386,28 @@ def test_a_diverging_env_truncates_alone():
         ref.close()
 
 
+def test_a_divergence_in_an_episodes_first_step_truncates_too():
+    """A reset in the first substep of an episode's first step leaves the clock where it would be (it starts at
+    0): the row tracking reads those steps' warning counters, so the env truncates as a single env does."""
+    batched, ref = make_pair("stagegym/PushBall-v0", 3)
+    try:
+        batched.reset(seed=1)
+        ref.reset(seed=1)
+        venv = batched.unwrapped
+        assert venv._row_tracking
+        venv._shards[0].batch.qvel[2] = 1e30  # env 2 diverges in the very first substep
+        ref.envs[2].unwrapped.data.qvel[:] = 1e30
+        zero = np.zeros((3, 5), np.float32)
+        out_b, out_r = batched.step(zero), ref.step(zero)
+        assert out_b[3].tolist() == out_r[3].tolist() == [False, False, True]
+        assert out_b[4]["sim_unstable"].tolist() == [False, False, True]
+        for i in (0, 1):
+            np.testing.assert_array_equal(out_b[0][i], out_r[0][i])
+    finally:
+        batched.close()
+        ref.close()
+
+
 def test_push_tracks_its_stages_on_the_rows_and_brings_the_envs_up_to_date_when_read():
     """Push a Ball's hooks track the stages of all its envs on the batch's rows: a step copies no env's MjData
     back out, and reading the envs (``envs``, ``call``, ``render``) first copies the ones behind."""

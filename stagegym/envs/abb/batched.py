@@ -90,6 +90,7 @@ class PushBatchedHooks(AbbBatchedHooks):
         # without it (a model that disables it) each env's warning counters are read instead, after a copy
         self.tracks = not m.opt.disableflags & int(mujoco.mjtDisableBit.mjDSBL_AUTORESET)
         self._elapsed = (first.frame_skip - 0.5) * float(m.opt.timestep)
+        self._half_dt = 0.5 * float(m.opt.timestep)
         self._time0 = np.zeros(len(self.envs))  # each env's clock before the step (set in apply_actions)
         self._task = np.zeros((len(self.envs), 7))  # each env's episode constants, one row each
         for j, env in enumerate(self.envs):
@@ -125,6 +126,16 @@ class PushBatchedHooks(AbbBatchedHooks):
             ids.astype(np.int64, copy=False), stage, self._num_stages, self._time, self._time0[: len(local)], self._elapsed, qpos, self._qvel,
             self._xpos, self._mocap, site_xpos, self._task, self._push_ids, self._push_consts, completed, unstable, potential,
         )  # fmt: skip
+        # An episode's first step starts its clock at 0: a reset in its first substep would leave the clock where
+        # it would have been, so these steps read the warning counters as the single env does (one copy each)
+        first_steps = np.flatnonzero(self._time0[: len(local)] < self._half_dt).tolist()
+        for r in first_steps:
+            env = envs[local[r]]
+            self.shard.fetch(local[r], env.data)
+            count = env._divergence_count()
+            if count > env._divergence_seen:
+                unstable[r], completed[r] = True, -1
+            env._divergence_seen = count
         for r, (j, c, u) in enumerate(zip(local, completed.tolist(), unstable.tolist())):
             env = envs[j]
             env._tick += 1

@@ -330,9 +330,11 @@ def push_track(rows, stage, num_stages, time, time0, elapsed, qpos, qvel, xpos, 
 
     Divergence: the single env counts MuJoCo's bad-position/velocity/acceleration warnings. Each of them comes
     with MuJoCo's automatic reset of the simulation, which sets its clock back to 0, and nothing else does: so
-    a simulation diverged in this step exactly when its clock (``time``) stands less than ``elapsed`` (the step's
+    a simulation diverged in this step when its clock (``time``) stands less than ``elapsed`` (the step's
     duration less half a substep) past where it stood before the step (``time0``, one per row), or when a
-    position, velocity or mocap pose is not finite."""
+    position, velocity or mocap pose is not finite. One case the clock cannot show: a reset in the first
+    substep of a step that starts at 0 (an episode's first) leaves the clock where it would have been; the
+    caller reads those steps' warning counters (``PushBatchedHooks.track``)."""
     for r in range(rows.shape[0]):
         i = rows[r]
         finite = True
