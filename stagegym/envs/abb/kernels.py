@@ -1,5 +1,6 @@
 """Compiled per-step kernels of the ABB arm: the controller (tool target, IK, clips, jaw) and the arm's
-observation terms, for one env or the rows of a batch.
+observation terms, for one env or the rows of a batch; and Push a Ball's stage terms (predicate, shaping,
+potential, task observation, the whole stage tracking of a step), likewise.
 
 Why compiled (numba): a control step's physics is 250-450 us and the Python around it was 60-100 us,
 spread over dozens of 1-3 us numpy and MuJoCo calls on 3- to 7-vectors; one call of a loop compiled to
