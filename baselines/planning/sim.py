@@ -362,7 +362,7 @@ class CEMPlanner:
                 ids = np.flatnonzero(alive)
                 if not len(ids):
                     break
-                # a potential or stage score reads no physics: the twins' MjData may stay behind their batch rows
+                # dense and sparse scores read only the twins' potential and stage: their MjData may stay behind the rows
                 completed, unstable, terminated = sim.simulate(candidates[ids, t], ids, sync=kind not in ("dense", "sparse"))
                 steps += len(ids)
                 for i, c, u, term in zip(ids.tolist(), completed.tolist(), unstable.tolist(), terminated.tolist()):

@@ -493,6 +493,9 @@ class StageEnv(gym.Env, EzPickle, ABC):
         self._potential = float(state[p + n + 1])
         self._set_extra_state(state[p + n + 2 :])
         self._needs_reset = bool(self._stages_done.all())
+        # a restored state starts with no divergence behind it, as after a reset: MuJoCo's own reset of a diverged
+        # simulation clears its counters and counts 1, so a count left from before would hide the next divergence
+        self.data.warning.number[DIVERGENCE_WARNINGS] = 0
         self._divergence_seen = self._divergence_count()
 
     # ------------------------------------------------------------------ internals

@@ -6,7 +6,9 @@ them at once through the same machinery as the batched vector env (``stagegym.en
 family's batched hooks for the controller, the physics of all twins in one persistent ``mujoco.batch``
 stepped on MuJoCo's own threads. Every twin ends each step exactly as a single env's ``simulate``
 would leave it (tests check states and scores bit for bit), so a planner can switch between the two
-freely.
+freely. With ``simulate(..., sync=False)`` a family that tracks its stages on the batch's rows (Push a Ball)
+leaves the twins' own ``MjData`` behind their rows (their stage and potential stay current) until
+:meth:`BatchedSim.sync`.
 """
 
 from __future__ import annotations
@@ -135,8 +137,8 @@ class BatchedSim:
     :meth:`set_state` puts some or all twins in one state (from :meth:`StageEnv.get_state`);
     :meth:`simulate` advances them by one control step each, like :meth:`StageEnv.simulate` (no
     observation). :attr:`envs` are the twins themselves, for their public readings (``potential``,
-    ``stage``, ``observe()``, ``ground_truth()``). ``num_threads``: MuJoCo threads stepping them (0 or None:
-    all CPUs).
+    ``stage``, and after a ``simulate(..., sync=False)`` only once :meth:`sync` ran: ``observe()``,
+    ``ground_truth()``). ``num_threads``: MuJoCo threads stepping them (0 or None: all CPUs).
     """
 
     def __init__(self, env: StageEnv, count: int, *, num_threads: int | None = None, **overrides) -> None:
@@ -219,8 +221,8 @@ class BatchedSim:
                     c, u = env._track_step()
                 else:
                     c, u = next(tracked)
-                    if sync:
-                        phys.sync(j, env.data)
+                    if sync and phys.sync(j, env.data):
+                        env._tick += 1
                 done = env._stage == env._num_stages
                 if done or u:
                     env._needs_reset = True
@@ -236,7 +238,9 @@ class BatchedSim:
         for k in range(len(sh.slices)):
             start = sh.slices[k].start
             for j in sh.local(k, ids).tolist():
-                sh.physics[k].sync(j, self.envs[start + j].data)
+                env = self.envs[start + j]
+                if sh.physics[k].sync(j, env.data):
+                    env._tick += 1
 
     def close(self) -> None:
         if self.closed:

@@ -17,7 +17,8 @@ a persistent batch saves the whole ``mjSTATE_INTEGRATION`` row.
 Exactness: env i of a StageVectorEnv gives bit for bit what ``gym.make(id)`` gives with the same seeds
 and actions (observations, rewards, terminated/truncated, infos, through resets; tests check it). The
 per-env Python is the env class's own code (``_apply_action``, ``_track_step``, ``_get_obs``, ``reset``)
-run on an env that holds exactly the single env's ``MjData``; a family may add vectorised hooks
+run on an env that holds exactly the single env's ``MjData`` (with row tracking, below, from the moment it
+is read); a family may add vectorised hooks
 (:class:`BatchedHooks`, returned by its ``_batched_hooks``) for the controller and the state observation,
 which must give the same bits (the ABB family's do), and for the stage tracking on the batch's rows
 (``BatchedHooks.tracks``, Push a Ball's): then a step copies no env's ``MjData`` back out of the batch, and
@@ -51,7 +52,8 @@ class BatchedHooks:
     A subclass overrides :meth:`apply_actions` and :meth:`state_obs` with array operations over the
     shard's envs (and :meth:`push` if it writes the controls into the shard's rows itself) and must
     reproduce the per-env hooks bit for bit. ``envs`` are the shard's envs, whose ``data`` holds the
-    current physics of each (fetched after every step); ``shard.batch`` binds the rows as arrays.
+    current physics of each (copied out after every step, or, when :attr:`tracks`, only when read: then the
+    hooks read the rows alone); ``shard.batch`` binds the rows as arrays.
     """
 
     #: whether :meth:`track` tracks the stages of all the shard's envs on the batch's rows (then the stepped
@@ -303,7 +305,8 @@ class StageVectorEnv(VectorEnv):
         for shard, envs in zip(self._shards, self._shard_envs):
             if shard.stale.any():
                 for j in np.flatnonzero(shard.stale).tolist():
-                    shard.sync(j, envs[j].data)
+                    if shard.sync(j, envs[j].data):
+                        envs[j]._tick += 1
 
     def call(self, name: str, *args: Any, **kwargs: Any) -> tuple[Any, ...]:
         """Call method ``name`` (or read attribute ``name``) of every env (on the caller's thread)."""

@@ -89,11 +89,14 @@ class PhysicsShard:
         """The envs ``ids`` stepped without :meth:`fetch`: their ``MjData`` lag behind the rows until :meth:`sync`."""
         self.stale[ids] = True
 
-    def sync(self, j: int, data: mujoco.MjData) -> None:
-        """Bring ``data`` (env ``j``'s own ``MjData``) up to its row if it lags behind (a no-op otherwise)."""
-        if self.stale[j]:
-            self.batch.get_data(j, data)
-            self.stale[j] = False
+    def sync(self, j: int, data: mujoco.MjData) -> bool:
+        """Bring ``data`` (env ``j``'s own ``MjData``) up to its row if it lags behind; whether it did (the caller
+        then moves the env's ``_tick``, as for any change of its physics)."""
+        if not self.stale[j]:
+            return False
+        self.batch.get_data(j, data)
+        self.stale[j] = False
+        return True
 
     def close(self) -> None:
         """Free the batch and its threads (the shard is unusable afterwards)."""
@@ -126,8 +129,9 @@ class OwnPhysics:
     def fetch(self, j: int, data: mujoco.MjData) -> None:
         """Nothing to copy: the env's own data is the simulation."""
 
-    def sync(self, j: int, data: mujoco.MjData) -> None:
+    def sync(self, j: int, data: mujoco.MjData) -> bool:
         """Nothing to copy: the env's own data is the simulation."""
+        return False
 
     def close(self) -> None:
         """Nothing to free: the envs own their data."""

@@ -128,3 +128,29 @@ def test_batched_sim_without_sync_keeps_stages_and_potentials_and_syncs_on_deman
             np.testing.assert_array_equal(sim.envs[i].get_state(), twin.get_state())
     finally:
         sim.close()
+
+
+def test_a_candidate_that_diverges_again_after_set_state_is_caught_each_time():
+    """MuJoCo's reset of a diverged simulation leaves its warning count at 1; ``set_state`` clears the count, so a
+    later divergence from the restored state counts again, in a single env and in the batched twins alike."""
+    env = gym.make("stagegym/PushBall-v0").unwrapped
+    env.reset(seed=0)
+    for _ in range(3):
+        env.step(np.zeros(5))
+    root = env.get_state()
+    single = []
+    for _ in range(3):
+        env.set_state(root)
+        env.data.qvel[:] = 1e30
+        single.append(env.simulate(np.zeros(5))[1])
+    sim = BatchedSim(env, 2, num_threads=2)
+    try:
+        batched = []
+        for _ in range(3):
+            sim.set_state(root)
+            sim._shards.physics[0].batch.qvel[0] = 1e30
+            batched.append(sim.simulate(np.zeros((2, 5)), sync=False)[1].tolist())
+    finally:
+        sim.close()
+    assert single == [True, True, True]
+    assert batched == [[True, False]] * 3

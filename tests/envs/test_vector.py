@@ -387,8 +387,8 @@ def test_a_diverging_env_truncates_alone():
 
 
 def test_a_divergence_in_an_episodes_first_step_truncates_too():
-    """A reset in the first substep of an episode's first step leaves the clock where it would be (it starts at
-    0): the row tracking reads those steps' warning counters, so the env truncates as a single env does."""
+    """A divergence in the very first substep of an episode: the row tracking reads the batch's warning counters,
+    so the env truncates as a single env does."""
     batched, ref = make_pair("stagegym/PushBall-v0", 3)
     try:
         batched.reset(seed=1)
@@ -437,14 +437,16 @@ def test_push_tracks_its_stages_on_the_rows_and_brings_the_envs_up_to_date_when_
         ref.close()
 
 
-def test_push_falls_back_to_copying_without_mujocos_autoreset():
-    """The row tracking reads a divergence from MuJoCo's automatic reset; a model without it copies every env."""
+def test_push_subclass_overriding_a_tracked_hook_is_tracked_per_env():
+    """A Push a Ball subclass with its own stage check is not row-tracked: its own code runs on copied envs."""
     from stagegym.envs.abb.batched import PushBatchedHooks
 
-    envs = [PushBallEnv() for _ in range(2)]
-    assert PushBatchedHooks(envs).tracks
-    envs[0].model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_AUTORESET)
-    assert not PushBatchedHooks(envs).tracks
+    class Stricter(PushBallEnv):
+        def _stage_predicate(self, stage: int) -> bool:
+            return False
+
+    assert PushBatchedHooks([PushBallEnv() for _ in range(2)]).tracks
+    assert not PushBatchedHooks([Stricter() for _ in range(2)]).tracks
 
 
 def os_threads() -> int:

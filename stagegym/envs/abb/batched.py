@@ -15,11 +15,10 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-import mujoco
 import numpy as np
 
 from stagegym.envs.abb.kernels import arm_apply, arm_obs, push_task_obs, push_track
-from stagegym.envs.base import StageEnv
+from stagegym.envs.guards import DIVERGENCE_WARNINGS
 from stagegym.envs.vector import BatchedHooks
 
 if TYPE_CHECKING:
@@ -78,20 +77,17 @@ class PushBatchedHooks(AbbBatchedHooks):
     shard's envs on the batch's rows (``kernels.push_track``, the code the single env runs on its one-row
     views), so a step copies no env's ``MjData`` back out."""
 
-    tracks = True
+    #: the env hooks whose work :meth:`track` and :meth:`task_obs` do; a subclass of the env that overrides one
+    #: of them is tracked per env instead (each env copied out after every step)
+    _TRACKED_HOOKS = ("_after_physics", "_physics_diverged", "_stage_predicate", "_stage_progress", "_compute_potential", "_task_obs_into", "_info")
 
     def __init__(self, envs: list[PushBallEnv]) -> None:
         super().__init__(envs)
+        from stagegym.envs.abb.push_ball import PushBallEnv
+
         first = envs[0]
-        if type(first)._after_physics is not StageEnv._after_physics:
-            raise TypeError(f"{type(first).__name__} has an _after_physics hook, which PushBatchedHooks.track does not run.")
-        m = first.model
-        # the divergence check reads MuJoCo's automatic reset of a diverged simulation (see kernels.push_track):
-        # without it (a model that disables it) each env's warning counters are read instead, after a copy
-        self.tracks = not m.opt.disableflags & int(mujoco.mjtDisableBit.mjDSBL_AUTORESET)
-        self._elapsed = (first.frame_skip - 0.5) * float(m.opt.timestep)
-        self._half_dt = 0.5 * float(m.opt.timestep)
-        self._time0 = np.zeros(len(self.envs))  # each env's clock before the step (set in apply_actions)
+        own = [h for h in self._TRACKED_HOOKS if getattr(type(first), h) is not getattr(PushBallEnv, h)]
+        self.tracks = not own
         self._task = np.zeros((len(self.envs), 7))  # each env's episode constants, one row each
         for j, env in enumerate(self.envs):
             env.use_task_row(self._task[j : j + 1])
@@ -101,15 +97,12 @@ class PushBatchedHooks(AbbBatchedHooks):
     def bind(self, shard: PhysicsShard) -> None:
         super().bind(shard)
         b = shard.batch
-        self._xpos, self._mocap, self._time = b.bind("xpos"), b.bind("mocap_pos"), b.bind("time")
+        # the batch's live warning counters, (nsim, warning kinds, (lastinfo, number)), as each env's own MjData has them
+        self._xpos, self._mocap, self._warning = b.bind("xpos"), b.bind("mocap_pos"), b.warning
 
     def close(self) -> None:
         super().close()
-        self._xpos = self._mocap = self._time = None
-
-    def apply_actions(self, ids: np.ndarray, actions: np.ndarray) -> None:
-        super().apply_actions(ids, actions)
-        self._time0[: len(ids)] = self._time[ids]
+        self._xpos = self._mocap = self._warning = None
 
     def task_obs(self, ids: np.ndarray, out: np.ndarray) -> None:
         """Ball position and velocity, target and the ball's start (``PushBallEnv._task_obs``) from the rows."""
@@ -118,28 +111,20 @@ class PushBatchedHooks(AbbBatchedHooks):
     def track(self, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         envs, local = self.envs, ids.tolist()
         stage = np.array([envs[j]._stage for j in local], dtype=np.int64)
+        seen = np.array([envs[j]._divergence_seen for j in local], dtype=np.int64)
         completed = np.empty(len(local), dtype=np.int64)
         unstable = np.empty(len(local), dtype=np.bool_)
         potential = np.empty(len(local))
         qpos, _, site_xpos, _, _, _ = self._rows
         push_track(
-            ids.astype(np.int64, copy=False), stage, self._num_stages, self._time, self._time0[: len(local)], self._elapsed, qpos, self._qvel,
+            ids.astype(np.int64, copy=False), stage, seen, self._num_stages, self._warning, DIVERGENCE_WARNINGS, qpos, self._qvel,
             self._xpos, self._mocap, site_xpos, self._task, self._push_ids, self._push_consts, completed, unstable, potential,
         )  # fmt: skip
-        # An episode's first step starts its clock at 0: a reset in its first substep would leave the clock where
-        # it would have been, so these steps read the warning counters as the single env does (one copy each)
-        first_steps = np.flatnonzero(self._time0[: len(local)] < self._half_dt).tolist()
-        for r in first_steps:
-            env = envs[local[r]]
-            self.shard.fetch(local[r], env.data)
-            count = env._divergence_count()
-            if count > env._divergence_seen:
-                unstable[r], completed[r] = True, -1
-            env._divergence_seen = count
         for r, (j, c, u) in enumerate(zip(local, completed.tolist(), unstable.tolist())):
             env = envs[j]
             env._tick += 1
-            env._elapsed += 1  # its warning count (_divergence_seen) is read again at the reset a divergence brings
+            env._elapsed += 1
+            env._divergence_seen = int(seen[r])
             if not u:
                 if c >= 0:
                     env._stages_done[c] = True

@@ -319,25 +319,21 @@ def push_potential(k, num_stages, i, qpos, qvel, xpos, mocap_pos, site_xpos, tas
 
 
 @njit(
-    f"void({_I1}, int64[:], int64, Array(float64, 1, 'A', readonly=True), Array(float64, 1, 'A', readonly=True), float64, "
+    f"void({_I1}, int64[:], int64[:], int64, Array(int32, 3, 'A', readonly=True), int64[:], "
     f"{_R2}, {_R2}, {_R3}, {_R3}, {_R3}, {_R2}, {_I1}, Array(float64, 1, 'A', readonly=True), int64[:], boolean[:], float64[:])",
     cache=True,
 )
-def push_track(rows, stage, num_stages, time, time0, elapsed, qpos, qvel, xpos, mocap_pos, site_xpos, task, ids, consts, completed, unstable, potential):
+def push_track(rows, stage, seen, num_stages, warning, kinds, qpos, qvel, xpos, mocap_pos, site_xpos, task, ids, consts, completed, unstable, potential):
     """One control step's stage tracking of the envs ``rows`` after their physics, as ``StageEnv._track_step``
-    does it for one env: the divergence check, then the predicate of the current stage (``stage``, one entry
-    per row, advances on success) and the potential. ``potential`` is left alone for a diverged env (as the
-    single env leaves its own).
-
-    Divergence: the single env counts MuJoCo's bad-position/velocity/acceleration warnings. Each of them comes
-    with MuJoCo's automatic reset of the simulation, which sets its clock back to 0, and nothing else does: so
-    a simulation diverged in this step when its clock (``time``) stands less than ``elapsed`` (the step's
-    duration less half a substep) past where it stood before the step (``time0``, one per row), or when a
-    position, velocity or mocap pose is not finite. One case the clock cannot show: a reset in the first
-    substep of a step that starts at 0 (an episode's first) leaves the clock where it would have been; the
-    caller reads those steps' warning counters (``PushBatchedHooks.track``)."""
+    does it for one env: the divergence check (MuJoCo's warning counts of ``kinds``, ``warning[i, k, 1]`` as a
+    ``mujoco.batch`` binds them, against ``seen``; finite positions, velocities and mocap poses), then the
+    predicate of the current stage (``stage`` advances on success) and the potential. ``stage``, ``seen`` and the
+    outputs have one entry per row; ``potential`` is left alone for a diverged env (as the single env leaves its own)."""
     for r in range(rows.shape[0]):
         i = rows[r]
+        count = 0
+        for k in kinds:
+            count += warning[i, k, 1]
         finite = True
         for v in qpos[i]:
             finite &= math.isfinite(v)
@@ -346,7 +342,8 @@ def push_track(rows, stage, num_stages, time, time0, elapsed, qpos, qvel, xpos, 
         for row in mocap_pos[i]:
             for v in row:
                 finite &= math.isfinite(v)
-        diverged = time[i] < time0[r] + elapsed or not finite
+        diverged = count > seen[r] or not finite
+        seen[r] = count
         unstable[r] = diverged
         completed[r] = -1
         if diverged:
