@@ -159,17 +159,22 @@ class BatchedSim:
         """Python worker threads still running (0 after :meth:`close`)."""
         return self._shards.threads_alive
 
-    def set_state(self, state: np.ndarray, ids: np.ndarray | None = None) -> None:
-        """Put twins ``ids`` (default: all) in ``state`` (validated as by :meth:`StageEnv.set_state`)."""
+    def _twins(self, ids: np.ndarray | None):
+        """(shard, shard-local index, twin) of each twin of ``ids`` (default: all)."""
         ids = np.arange(len(self.envs)) if ids is None else np.asarray(ids)
         sh = self._shards
         for k in range(len(sh.slices)):
             start = sh.slices[k].start
             for j in sh.local(k, ids).tolist():
-                env = self.envs[start + j]
-                env.set_state(state)
-                sh.physics[k].load(j, env.data)
-                sh.hooks[k].after_reset(j)
+                yield k, j, self.envs[start + j]
+
+    def set_state(self, state: np.ndarray, ids: np.ndarray | None = None) -> None:
+        """Put twins ``ids`` (default: all) in ``state`` (validated as by :meth:`StageEnv.set_state`)."""
+        sh = self._shards
+        for k, j, env in self._twins(ids):
+            env.set_state(state)
+            sh.physics[k].load(j, env.data)
+            sh.hooks[k].after_reset(j)
 
     def simulate(
         self, actions: np.ndarray, ids: np.ndarray | None = None, *, sync: bool = True
@@ -233,14 +238,9 @@ class BatchedSim:
 
     def sync(self, ids: np.ndarray | None = None) -> None:
         """Bring the ``MjData`` of twins ``ids`` (default: all) up to date after ``simulate(..., sync=False)``."""
-        ids = np.arange(len(self.envs)) if ids is None else np.asarray(ids)
-        sh = self._shards
-        for k in range(len(sh.slices)):
-            start = sh.slices[k].start
-            for j in sh.local(k, ids).tolist():
-                env = self.envs[start + j]
-                if sh.physics[k].sync(j, env.data):
-                    env._tick += 1
+        for k, j, env in self._twins(ids):
+            if self._shards.physics[k].sync(j, env.data):
+                env._tick += 1
 
     def close(self) -> None:
         if self.closed:
