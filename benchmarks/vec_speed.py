@@ -155,15 +155,16 @@ class RawPhysics:
         import mujoco.batch
 
         env = gym.make(env_id).unwrapped
-        states = []
+        spec = mujoco.mjtState.mjSTATE_INTEGRATION  # the rows of a mujoco.batch
+        states = np.empty((n, mujoco.mj_stateSize(env.model, spec)))
         for i in range(n):
             env.reset(seed=i)
             for a in actions_for(env.action_space, 30, 100 + i):
                 env.step(a)
-            states.append(env.get_state()[: mujoco.mj_stateSize(env.model, mujoco.mjtState.mjSTATE_INTEGRATION)])
+            mujoco.mj_getState(env.model, env.data, states[i], spec)
         self.model, self.frame_skip, self.n = env.model, env.frame_skip, n
         self.batch = mujoco.batch.Batch(self.model, nsim=n, nthread=threads, persistent=True)
-        self.batch.state[:] = np.asarray(states)
+        self.batch.state[:] = states
         self.batch.forward(None)
         self.ctrl = self.batch.bind("ctrl")
         self.rng = np.random.default_rng(7)

@@ -212,22 +212,16 @@ class BatchedSim:
 
         def post(k: int, local: np.ndarray) -> None:
             start, phys, hooks = sh.slices[k].start, sh.physics[k], sh.hooks[k]
-            if hooks.tracks and sh.fused:
+            on_rows = hooks.tracks and sh.fused
+            if on_rows:
                 cs, us = hooks.track(local)
                 phys.mark_stale(local)
-                tracked = zip(cs.tolist(), us.tolist())
             else:
-                tracked = None
-            for row, j in zip(rows(k, local), local.tolist()):
+                cs, us = hooks.track_each(local)
+            for row, j, c, u in zip(rows(k, local), local.tolist(), cs.tolist(), us.tolist()):
                 env = self.envs[start + j]
-                if tracked is None:
-                    phys.fetch(j, env.data)
+                if on_rows and sync and phys.sync(j, env.data):
                     env._tick += 1
-                    c, u = env._track_step()
-                else:
-                    c, u = next(tracked)
-                    if sync and phys.sync(j, env.data):
-                        env._tick += 1
                 done = env._stage == env._num_stages
                 if done or u:
                     env._needs_reset = True

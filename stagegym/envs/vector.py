@@ -87,11 +87,23 @@ class BatchedHooks:
             out[row] = envs[j]._state_obs()
 
     def track(self, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """With :attr:`tracks`: what ``StageEnv._track_step`` does after a step, for the envs ``ids`` at once and
-        from the shard's rows (step count, divergence check, stage tracking, potential, each written back into
-        its env); returns the stage completed (-1 if none) and whether the physics diverged, per env of ``ids``.
-        It must equal the per-env ``_track_step`` bit for bit."""
-        raise NotImplementedError(f"{type(self).__name__} does not track stages on the rows (tracks = False)")
+        """What ``StageEnv._track_step`` does after a step (step count, divergence check, stage tracking,
+        potential), for the envs ``ids``; returns the stage completed (-1 if none) and whether the physics
+        diverged, per env of ``ids``. Here :meth:`track_each`; a subclass with :attr:`tracks` does it for all of
+        them at once on the shard's rows, which leaves their ``MjData`` behind, and must give the same bits."""
+        return self.track_each(ids)
+
+    def track_each(self, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`track` by each env's own ``_track_step``, on its ``MjData`` copied out of the shard."""
+        shard, envs = self.shard, self.envs
+        completed = np.empty(len(ids), dtype=np.int64)
+        unstable = np.empty(len(ids), dtype=np.bool_)
+        for r, j in enumerate(ids.tolist()):
+            env = envs[j]
+            shard.fetch(j, env.data)
+            env._tick += 1
+            completed[r], unstable[r] = env._track_step()
+        return completed, unstable
 
     def after_reset(self, j: int) -> None:
         """Env ``j`` was just reset (a subclass refreshes what it keeps per env)."""
@@ -370,14 +382,9 @@ class StageVectorEnv(VectorEnv):
             if self._row_tracking:  # every env's stages on the rows at once; their MjData stay behind
                 completed, unstable = hooks.track(ids)
                 shard.mark_stale(ids)
-                tracked = list(zip(completed.tolist(), unstable.tolist()))
             else:
-                tracked = []
-                for j in local:
-                    env = envs[j]
-                    shard.fetch(j, env.data)
-                    env._tick += 1
-                    tracked.append(env._track_step())
+                completed, unstable = hooks.track_each(ids)
+            tracked = list(zip(completed.tolist(), unstable.tolist()))
             state_rows = None
             if self._state_in_obs:
                 state_rows = self._state_bufs[k][: len(local)]

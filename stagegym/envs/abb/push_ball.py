@@ -103,6 +103,7 @@ class PushBallEnv(AbbDeskEnv):
         d = self.data
         #: one-row views of the data the stage kernels read (``stagegym.envs.abb.kernels.push_predicate``)
         self._stage_rows = (d.qpos[None], d.qvel[None], d.xpos[None], d.mocap_pos[None], d.site_xpos[None])
+        self._task_out_rows, self._row0 = self._task_out[None], np.zeros(1, dtype=np.int64)
         self.use_task_row(np.zeros((1, 7)))
 
     def use_task_row(self, row: np.ndarray) -> None:
@@ -116,7 +117,6 @@ class PushBallEnv(AbbDeskEnv):
         d = self.data
         self._stage_args = (*self._stage_rows, row, self._push_ids, self._push_consts)
         self._task_obs_args = (d.qvel[None], d.xpos[None], d.mocap_pos[None], row, self._push_ids)
-        self._task_out_rows, self._row0 = self._task_out[None], np.zeros(1, dtype=np.int64)
 
     def _reset_task(self, rng: np.random.Generator) -> None:
         ball_xy = np.array([rng.uniform(0.3, 0.36), rng.uniform(-0.08, 0.08)])
