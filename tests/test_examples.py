@@ -54,16 +54,16 @@ def test_cleanrl_ppo_trains_on_a_gymnasium_vector_env():
                            "--eval-episodes", "2", "--time-limit", "60"])  # fmt: skip
     assert (args.num_envs, args.time_limit, args.stage) == (2, 60, 0)
     torch.manual_seed(args.seed)
-    fresh = ppo.Agent(36, 5).state_dict()
+    fresh = ppo.Agent(37, 5).state_dict()
     agent, stats = ppo.train(args)
     assert stats["env_steps"] == 1024 and stats["train_episodes"] >= 1024 // 60 - 2
     assert 0.0 <= stats["eval_stage_success"] <= 1.0 and 1 <= stats["eval_mean_steps"] <= 60
     # the observation statistics were learnt from the rollouts (the state has a ~0.1 m workspace scale)
     assert float(agent.obs_count) == pytest.approx(1024, abs=1e-3)
-    assert not torch.allclose(agent.obs_mean, torch.zeros(36)) and float(agent.obs_var.min()) >= 0
+    assert not torch.allclose(agent.obs_mean, torch.zeros(37)) and float(agent.obs_var.min()) >= 0
     changed = [k for k, v in agent.state_dict().items() if k.startswith("actor") and not torch.equal(v, fresh[k])]
     assert changed  # the policy was updated
-    assert agent.act(np.zeros(36, np.float32)).shape == (5,)
+    assert agent.act(np.zeros(37, np.float32)).shape == (5,)
     with pytest.raises(SystemExit):
         ppo.parse_args(["--no-such-flag", "1"])
 
@@ -77,7 +77,7 @@ def test_torchrl_builds_the_env_with_gymenv_and_trains_ppo():
     env = tr.make_env(seed=0, norm_frames=20)
     assert isinstance(env.base_env, GymEnv) and env.base_env._env.spec.id == tr.GOAL_ID  # noqa: SLF001 - TorchRL's own
     check_env_specs(env)
-    assert env.action_spec.shape[-1] == 5 and env.observation_spec["observation"].shape[-1] == 36
+    assert env.action_spec.shape[-1] == 5 and env.observation_spec["observation"].shape[-1] == 37
     td = env.rollout(5)
     assert td["next", "reward"].shape == (5, 1) and td["next", "step_count"][-1].item() == 5
     env.close()

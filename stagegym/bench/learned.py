@@ -99,7 +99,10 @@ def _demos(env: str, kind: str, n: int, m: int, seed: int, cache: Path, image: d
     import stagegym
     from stagegym.data import collect
 
-    key = _digest({"env": env, "n": n, "m": m, "seed": seed, "image": image, "version": stagegym.__version__})
+    from stagegym.envs.registry import state_dim
+
+    # the state layout too: a release that adds a state term must not reuse demos recorded with the old one
+    key = _digest({"env": env, "n": n, "m": m, "seed": seed, "image": image, "version": stagegym.__version__, "state_dim": state_dim(env)})
     path = cache / f"{kind}-{env.split('/')[-1].removesuffix('-v0')}-{key}.h5"
     return _atomic(path, lambda tmp: collect(env, n, m, tmp, seed=seed, exclude_seeds=exclude, progress=False, overwrite=True, **image))
 

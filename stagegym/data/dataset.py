@@ -548,6 +548,27 @@ def check_expected(meta: DatasetMeta, path: Path, env_id: str | None, size: tupl
         raise DatasetMismatchError(f"{path} was recorded from camera {meta.camera!r}, but {camera!r} was expected.")
 
 
+def check_state_layout(ds: Dataset) -> None:
+    """Refuse a dataset whose recorded states are not as wide as its env's state observation now is (one
+    recorded by a release with another layout: the ABB arm had 24 own terms before the jaw target was added):
+    a model reading the robot's leading terms would take a task term for one of them and score nonsense.
+    Raises :class:`DatasetMismatchError` saying to record it again; does nothing for an env that does not
+    say its width (:func:`stagegym.envs.registry.state_dim`) or a dataset loaded without states."""
+    from stagegym.envs.registry import state_dim
+
+    want = state_dim(ds.meta.env_id)
+    if want is None:
+        return
+    for ep in ds.episodes:
+        state = getattr(ep, "state", None)
+        if state is not None and np.ndim(state) == 2 and state.shape[1] != want:
+            where = ds.path if ds.path is not None else "this dataset"
+            raise DatasetMismatchError(
+                f"{where} has {state.shape[1]} state terms per step, but {ds.meta.env_id}'s state observation has {want} in this "
+                f"stagegym: it was recorded with an older layout. Record it again (`stagegym demos collect {ds.meta.env_id}`)."
+            )
+
+
 def _read_episode(g, load_state: bool) -> Episode:
     obs = g["observations"]
     infos = g["infos"]

@@ -39,6 +39,17 @@ def proprio_dim(env_id: str) -> int | None:
     return int(value) if isinstance(value, (int, np.integer)) and value > 0 else None
 
 
+def state_dim(env_id: str) -> int | None:
+    """The length of ``env_id``'s state observation, from its class (``proprio_dim + task_obs_dim``), without
+    making the env; None where the class does not say. A dataset recorded with another layout (an older
+    release's) has states of another width: :func:`stagegym.data.check_state_layout` refuses it."""
+    cls = _env_class(env_id)
+    terms = [getattr(cls, name, None) for name in ("proprio_dim", "task_obs_dim")] if cls is not None else [None]
+    if not all(isinstance(v, (int, np.integer)) and v >= 0 for v in terms):
+        return None
+    return int(sum(terms)) or None
+
+
 def _env_class(env_id: str) -> Any:
     try:
         spec = gym.spec(env_id)

@@ -25,7 +25,7 @@ REACH_TOL, RAISE_Z = 0.02, 0.15
 class TemplateReachEnv(AbbDeskEnv):
     """Reach the green marker (stage 0), then raise the tool 15 cm above the desk (stage 1).
 
-    State observation: the 24 arm terms, then the marker position (3).
+    State observation: the 25 arm terms, then the marker position (3).
     """
 
     task = desk_task(

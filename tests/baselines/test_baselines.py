@@ -15,6 +15,7 @@ from stagegym.baselines.bco import BCOAgent, _pairs, collect_interaction
 from stagegym.baselines.sb3 import A2CAgent, DDPGAgent, PPOAgent, SACAgent, SB3Agent, TD3Agent, evaluate_stages, policy_for
 from stagegym.baselines.tcn import TCNAgent
 from stagegym.contracts import Agent, Budget, Policy
+from stagegym.envs.abb.push_ball import PushBallEnv
 from stagegym.data import record_rollouts
 from stagegym.wrappers.base import LearnedReward
 from stagegym.wrappers.tcn import TCNRewardConfig, TCNRewardModel
@@ -34,7 +35,7 @@ def test_demos_are_consistent():
     assert len(data) == 3 and all(ep.success and ep.is_expert for ep in data)
     assert all(ep.stage[-1] == 3 for ep in data)  # the last frame of a successful episode has all stages done
     demos = expert_transitions(PUSH, 3, seed=0, noise=0.1)
-    assert demos.obs.shape == demos.next_obs.shape == (len(demos), 36)
+    assert demos.obs.shape == demos.next_obs.shape == (len(demos), 37)
     assert demos.actions.shape == (len(demos), 5) and np.abs(demos.actions).max() <= 1
     assert len(demos) == sum(ep.num_steps for ep in data)
     starts = np.flatnonzero(demos.t == 0)
@@ -59,7 +60,7 @@ def test_bc_beats_random_on_the_first_stage():
 def test_bco_inverse_model_recovers_hidden_actions():
     bco = BCOAgent(episodes=8, rounds=1, epochs=40)
     bco.learn(PUSH, budget=Budget(env_steps=3000), seed=0)
-    assert bco.dims == 24
+    assert bco.dims == PushBallEnv.proprio_dim == 25  # the arm's own terms: the actions move them
     demos = expert_transitions(PUSH, 4, seed=77, noise=0.1)
     inferred = bco.inverse.predict(_pairs(demos.obs, demos.next_obs, bco.dims))
     # the tool motions of held-out expert steps are recovered far better than by guessing no motion
@@ -71,7 +72,7 @@ def test_bco_inverse_model_recovers_hidden_actions():
 
 def test_interaction_collector_resets_between_episodes():
     s, a, s2 = collect_interaction(PUSH, 450, seed=3)
-    assert s.shape == s2.shape == (450, 36) and a.shape == (450, 5)
+    assert s.shape == s2.shape == (450, 37) and a.shape == (450, 5)
     # PushBall truncates at 200 steps: two resets happened, where s2 and the next s differ a lot
     jumps = np.linalg.norm(s[1:, :7] - s2[:-1, :7], axis=1)
     assert (jumps > 1e-6).sum() == 2

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from stagegym.contracts import Budget
+from stagegym.envs.abb.push_ball import PushBallEnv
 from stagegym.envs.base import env_reward
 from stagegym.baselines.planning import (
     CEMAgent,
@@ -164,7 +165,8 @@ class _BallToTarget(RewardModel):
     def score(self, observations, state):
         obs = np.asarray(observations["state"])
         self.batches.append(len(obs))
-        return RewardOutput(reward=-np.linalg.norm(obs[:, 20:22] - obs[:, 26:28], axis=1)), state
+        p = PushBallEnv.proprio_dim  # then ball position (3), velocity (3), target position (3)
+        return RewardOutput(reward=-np.linalg.norm(obs[:, p : p + 2] - obs[:, p + 6 : p + 8], axis=1)), state
 
     def save(self, path):
         raise NotImplementedError

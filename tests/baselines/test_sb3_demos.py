@@ -34,7 +34,7 @@ def demos():
 def test_play_expert_records_whole_episodes_with_the_runs_reward(demos):
     assert demos.episodes == 2 and demos.successes == 2
     n = len(demos)
-    assert demos.obs.shape == demos.next_obs.shape == (n, 36) and demos.actions.shape == (n, 5)
+    assert demos.obs.shape == demos.next_obs.shape == (n, 37) and demos.actions.shape == (n, 5)
     assert np.abs(demos.actions).max() <= 1.0
     # successful episodes end with a termination, one per episode, and each next_obs is the following obs
     ends = np.flatnonzero(demos.terminated)
@@ -100,15 +100,15 @@ def test_bc_warm_start_reproduces_the_expert():
 
 def test_normalizer_standardises_by_the_demos(demos):
     kwargs = normalizer_policy_kwargs(demos, floor=5e-3, clip=10.0)
-    space = gym.spaces.Box(-np.inf, np.inf, (36,), np.float32)
+    space = gym.spaces.Box(-np.inf, np.inf, (37,), np.float32)
     net = kwargs["features_extractor_class"](space, **kwargs["features_extractor_kwargs"])
     feats = net(torch.as_tensor(demos.obs)).numpy()
     np.testing.assert_allclose(feats.mean(axis=0), 0.0, atol=1e-3)
     wide = demos.obs.std(axis=0) > 5e-3  # terms that vary more than the floor come out with unit spread
     np.testing.assert_allclose(feats[:, wide].std(axis=0), 1.0, atol=1e-3)
-    far = net(torch.full((1, 36), 1e6)).numpy()
+    far = net(torch.full((1, 37), 1e6)).numpy()
     assert far.max() == 10.0  # clipped
-    with pytest.raises(ValueError, match="mean/std need 36"):
+    with pytest.raises(ValueError, match="mean/std need 37"):
         kwargs["features_extractor_class"](space, mean=[0.0], std=[1.0])
 
 

@@ -38,9 +38,9 @@ def learned_factory(tmp_path_factory):
 def test_state_observation_keeps_the_state_part_and_passes_the_rest(learned_factory):
     inner = learned_factory()
     env = StateObservation(inner)
-    assert env.observation_space == inner.observation_space["state"] and env.observation_space.shape == (36,)
+    assert env.observation_space == inner.observation_space["state"] and env.observation_space.shape == (37,)
     obs, info = env.reset(seed=3)
-    assert obs.shape == (36,) and obs.dtype == np.float32 and env.observation_space.contains(obs)
+    assert obs.shape == (37,) and obs.dtype == np.float32 and env.observation_space.contains(obs)
     obs, reward, _, _, info = env.step(np.zeros(5, dtype=np.float32))
     # the reward is the learned one (the env's own is kept in info), computed from the pixels inside
     assert reward == pytest.approx(inner.last_output.reward[0]) and "env_reward" in info and "reward_stage" in info
@@ -63,7 +63,7 @@ def test_td3_demos_trains_on_the_learned_reward_with_state_observations(learned_
     agent = TD3DemosAgent(demos=2, bc_steps=100, actor_start=50, eval_freq=100, eval_episodes=1)
     agent.learn(learned_factory, budget=Budget(env_steps=150, wall_time_s=600, extras={"demos": 2}), seed=0)
     model, demos = agent.model, agent.demo_data
-    assert model.observation_space.shape == (36,) and model.policy.actor.features_extractor.mean.shape == (36,)
+    assert model.observation_space.shape == (37,) and model.policy.actor.features_extractor.mean.shape == (37,)
     assert agent.stats["train_steps"] == 150 and agent.curve and agent.curve[0]["env_steps"] == 100
     # the demonstrations' rewards are the learned reward (x100), not the simulator's dense one
     ref_env = gym.wrappers.TimeLimit(StateObservation(learned_factory()), 150)
@@ -74,7 +74,7 @@ def test_td3_demos_trains_on_the_learned_reward_with_state_observations(learned_
     assert not np.allclose(demos.rewards, 100.0 * dense.rewards, atol=1e-2)
     # online transitions in the buffer carry it too: replayed rewards are the learned env's rewards
     buf = model.replay_buffer
-    assert np.isfinite(buf.rewards[: buf.pos]).all() and buf.observations.shape[-1] == 36
+    assert np.isfinite(buf.rewards[: buf.pos]).all() and buf.observations.shape[-1] == 37
     # the policy acts in the learned env (dict observations) and in the standard state env alike
     for env in (learned_factory(), gym.make(ENV)):
         obs, _ = env.reset(seed=888_000)

@@ -18,6 +18,7 @@ import stagegym  # noqa: F401
 from stagegym.data import (
     DatasetError,
     DatasetMismatchError,
+    check_state_layout,
     collect,
     instruction_images,
     load,
@@ -66,7 +67,7 @@ def test_hdf5_layout_uses_minari_names(recorded):
         t = g.attrs["total_steps"]
         assert g["observations/pixels"].shape == (t + 1, 64, 64, 3) and g["observations/pixels"].dtype == np.uint8
         assert g["observations/depth"].shape == (t + 1, 64, 64, 1) and g["observations/depth"].dtype == np.float32
-        assert g["observations/state"].shape == (t + 1, 36)
+        assert g["observations/state"].shape == (t + 1, 37)
         assert g["actions"].shape == (t, 5)
         for name in ("rewards", "terminations", "truncations", "infos/stage_completed"):
             assert g[name].shape == (t,), name
@@ -132,6 +133,24 @@ def test_load_refuses_other_env_or_size_with_a_fix(recorded):
     with pytest.raises(DatasetMismatchError, match=r"has 64x64 images, but 96x96 .*--width 96 --height 96"):
         load(path, expect_size=(96, 96))
     assert len(load(path, expect_env_id=ENV, expect_size=(64, 64), episodes=[1, 4])) == 2
+
+
+def test_state_width_is_the_envs_and_an_older_layout_is_refused(ds):
+    """``state_dim`` (from the class, no env made) is what the env observes, for every registered env; a
+    dataset recorded with the ABB arm's older 24 own terms (one state term fewer) is refused, saying to record again."""
+    from dataclasses import replace
+
+    from stagegym.envs.registry import env_ids, state_dim
+
+    for env_id in env_ids():
+        env = gym.make(env_id)
+        assert state_dim(env_id) == env.observation_space.shape[0], env_id
+        env.close()
+    check_state_layout(ds)  # recorded now: accepted
+    older = ds.select(range(len(ds.episodes)))
+    older.episodes = [replace(ep, state=np.delete(ep.state, 24, axis=1)) for ep in ds.episodes]
+    with pytest.raises(DatasetMismatchError, match=r"has 36 state terms per step, but stagegym/PushBall-v0's state observation has 37.*Record it again"):
+        check_state_layout(older)
 
 
 def test_load_errors_name_the_problem(tmp_path):

@@ -49,7 +49,7 @@ def test_shapes_kinds_and_labels_from_a_state_env():
     for ep in data:
         t = ep.num_steps
         assert ep.pixels.shape == (t + 1, 64, 64, 3) and ep.pixels.dtype == np.uint8
-        assert ep.state.shape == (t + 1, 36) and ep.depth is None
+        assert ep.state.shape == (t + 1, 37) and ep.depth is None
         assert ep.actions.shape == (t, 5) and ep.stage.shape == (t + 1,) and ep.stages_done.shape == (t + 1, 3)
         assert ep.progress[0] == 0.0 and ep.progress[-1] == 1.0
     assert data[2].num_steps == 60 and data[2].truncations[-1]  # cut by max_steps: a truncation

@@ -222,7 +222,7 @@ def test_make_without_import_uses_module_prefix():
         "print(env.observation_space.shape)\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert out.stdout.strip() == "(36,)"
+    assert out.stdout.strip() == "(37,)"  # 25 arm terms + 12 of the task
 
 
 def test_env_ids_function_matches_gym_registry():

@@ -113,3 +113,34 @@ def test_gripper_opens_and_closes():
     for _ in range(12):
         env.step(np.array([0, 0, 0, 0, -1.0]))
     assert env.arm.opening() == pytest.approx(0.05, abs=1e-3)
+
+
+def test_jaw_target_term_tells_a_pinch_from_an_empty_hand():
+    """State term 24 is the commanded jaw opening minus the opening: an empty hand follows its command (a
+    fraction of a millimetre behind while closing, ahead while opening), while jaws that press on the block
+    the Tetris expert caught stay millimetres above theirs; the `slip` mistake's jaws stop short of the block
+    and never press. So the hand state the stage check reads is in the observation."""
+    env = gym.make("stagegym/Tetris-v0")
+    jaw = env.unwrapped.proprio_dim - 1
+    assert jaw == 24
+    for mistake, pinch in ((None, True), ("slip", False)):
+        obs, info = env.reset(seed=3)
+        assert obs[jaw] == pytest.approx(0.0, abs=1e-6)
+        expert = env.unwrapped.expert(mistake=mistake, seed=3)
+        terms = []
+        for _ in range(80):
+            obs, _, term, trunc, info = env.step(expert.act(obs))
+            terms.append(obs[jaw])
+            if info["stage"] >= 2 or term or trunc:
+                break
+        terms = np.array(terms)
+        if pinch:
+            assert info["stages_done"][0] and terms[-1] < -2e-3, terms[-5:]
+        else:
+            assert not info["stages_done"][0] and terms.min() > -1e-3, terms.min()
+    empty = gym.make("stagegym/PushBall-v0")
+    obs, _ = empty.reset(seed=0)
+    for _ in range(15):  # closing with nothing between the jaws: they follow their target
+        obs, *_ = empty.step(np.array([0, 0, 0, 0, 1.0], np.float32))
+        assert -1e-3 < obs[jaw] < 1e-4
+    assert obs[14] < 2e-3 and abs(obs[jaw]) < 1e-4  # closed, and nothing held

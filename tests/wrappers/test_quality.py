@@ -187,7 +187,7 @@ def test_proprio_reads_the_robot_state_and_fixes_what_one_frame_cannot_show(mode
     """With the arm's own state beside the image the stage estimate on held-out seeds is far better
     (an arm back at its start pose after a failed push looks like one that has not begun)."""
     pro = StageTerminalModel(feature="hog", classifier="rf", rf_trees=40, proprio=True).fit(load(train_path))
-    assert pro.obs_keys == ("pixels", "state") and pro.proprio_dim == 24 and pro.env_kwargs()["obs_mode"] == "pixels+state"
+    assert pro.obs_keys == ("pixels", "state") and pro.proprio_dim == 25 and pro.env_kwargs()["obs_mode"] == "pixels+state"
     path = tmp_path / "pro.zip"
     pro.save(path)
     again = StageTerminalModel.load(path)

@@ -100,7 +100,7 @@ class StageTerminalModel(RewardModel):
         episodes (cross-validation shares one TCN per fold among the classifiers that way; the model's
         own ``feature`` then stays untrained, so such a model is for evaluation, not for saving).
         """
-        from stagegym.data import Dataset, load
+        from stagegym.data import Dataset, check_state_layout, load
 
         ds: Dataset = load(dataset) if isinstance(dataset, (str, Path)) else dataset
         if self.config.train_kinds is not None:
@@ -121,6 +121,8 @@ class StageTerminalModel(RewardModel):
         frames = ds.frames(keys=self.obs_keys)
         if cfg.proprio and frames.obs.get("state") is None:
             raise ValueError("proprio=True fits on the demonstrations' state observations; load the dataset with its states (load(path), not load_state=False).")
+        if cfg.proprio:
+            check_state_layout(ds)
         y_stage = frames.stage_class(s)
         y_term = frames.terminal.astype(np.int64)
         t0 = time.perf_counter()

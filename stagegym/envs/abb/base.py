@@ -79,12 +79,16 @@ class AbbDeskEnv(StageEnv):
 
     State observation: arm joint positions (7) and velocities (7), jaw opening (1), tool position (3),
     tool yaw as sin/cos (2), the controller's tool target relative to the tool (3 + 1 for yaw; zero
-    with ``control="joint"``), then the task's own terms (see the task class). The target offset is
-    the controller's memory: with it the observation is Markov (the same observation and action give
-    the same next observation), which inverse-dynamics and model-based learners rely on.
+    with ``control="joint"``), the jaw target relative to the jaw opening (1; the servo gripper's
+    commanded opening moves at a bounded speed and a closed hand stops at what it holds), then the
+    task's own terms (see the task class). The target offsets are the controller's memory: with them
+    the observation is Markov (the same observation and action give the same next observation), which
+    inverse-dynamics and model-based learners rely on. The jaw target term also tells a hand that
+    pinches an object (negative: the commanded opening is below the one the object allows) from an
+    empty closed hand (zero), which a 64x64 camera frame does not show.
     """
 
-    proprio_dim = 24
+    proprio_dim = 25
 
     def __init__(self, *, control: str = "ee", **kwargs: Any) -> None:
         """``control``: ``"ee"`` (tool deltas, default) or ``"joint"``; ``kwargs``: :class:`StageEnv`'s."""

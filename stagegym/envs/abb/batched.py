@@ -59,10 +59,10 @@ class AbbBatchedHooks(BatchedHooks):
 
     def state_obs(self, ids: np.ndarray, out: np.ndarray) -> None:
         envs = self.envs
-        qpos, _, site_xpos, site_xmat, _, _ = self._rows
+        qpos, ctrl, site_xpos, site_xmat, _, _ = self._rows
         buf = np.empty((len(ids), out.shape[1]), dtype=np.float64)
-        arm_obs(ids.astype(np.int64, copy=False), buf, self.ee, qpos, self._qvel, site_xpos, site_xmat, self._targets, *self._obs_args)
-        self.task_obs(ids, buf[:, 24:])
+        arm_obs(ids.astype(np.int64, copy=False), buf, self.ee, qpos, self._qvel, ctrl, site_xpos, site_xmat, self._targets, *self._obs_args)
+        self.task_obs(ids, buf[:, envs[0].proprio_dim :])
         out[:] = buf.astype(np.float32)
 
     def task_obs(self, ids: np.ndarray, out: np.ndarray) -> None:

@@ -182,13 +182,14 @@ def arm_apply(
         ctrl[i, grip] = min(max(jaw, prev - jaw_step), prev + jaw_step)
 
 
-@njit(f"void({_I1}, {_F2}, boolean, {_R2}, {_R2}, {_R3}, {_R3}, {_R2}, {_I1}, {_I1}, {_I1}, int64)", cache=True)
+@njit(f"void({_I1}, {_F2}, boolean, {_R2}, {_R2}, {_R2}, {_R3}, {_R3}, {_R2}, {_I1}, {_I1}, {_I1}, int64, int64)", cache=True)
 def arm_obs(
     rows: np.ndarray,
     out: np.ndarray,
     ee: bool,
     qpos: np.ndarray,
     qvel: np.ndarray,
+    ctrl: np.ndarray,
     site_xpos: np.ndarray,
     site_xmat: np.ndarray,
     target: np.ndarray,
@@ -196,10 +197,14 @@ def arm_obs(
     dadr: np.ndarray,
     fingers: np.ndarray,
     tcp: int,
+    grip: int,
 ) -> None:
-    """The 24 arm terms of the state observation of each env ``rows[r]`` into ``out[r, :24]``: joint positions
+    """The 25 arm terms of the state observation of each env ``rows[r]`` into ``out[r, :25]``: joint positions
     and velocities, jaw opening, tool position, tool yaw as sin/cos, the tool target relative to the tool
-    (position and wrapped yaw; zero with joint control)."""
+    (position and wrapped yaw; zero with joint control), and the jaw target relative to the jaw opening (the
+    servo gripper's commanded opening, which moves at a bounded speed, minus the opening: in both control modes;
+    it is what a closed hand presses with, and without it a hand closed on an object and one about to open look
+    the same)."""
     for r in range(rows.shape[0]):
         i = rows[r]
         o = out[r]
@@ -220,6 +225,7 @@ def arm_obs(
         else:
             for k in range(20, 24):
                 o[k] = 0.0
+        o[24] = 2.0 * ctrl[i, grip] - o[14]
 
 
 # --------------------------------------------------------------------------- Push a Ball's stage terms

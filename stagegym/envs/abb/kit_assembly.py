@@ -44,7 +44,7 @@ class KitAssemblyEnv(AbbDeskEnv):
     See :class:`~stagegym.envs.abb.base.AbbDeskEnv` (``ee``: 5-D tool deltas + grip).
 
     ## Observation (state)
-    24 arm terms, then tray position (3) and quaternion (4), nut position (3) and quaternion (4),
+    25 arm terms, then tray position (3) and quaternion (4), nut position (3) and quaternion (4),
     tray target position (3) and yaw as sin/cos (2): 43 in all.
 
     ## Reward

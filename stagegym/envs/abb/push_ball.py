@@ -31,7 +31,7 @@ class PushBallEnv(AbbDeskEnv):
     See :class:`~stagegym.envs.abb.base.AbbDeskEnv` (``ee``: 5-D tool deltas + grip).
 
     ## Observation (state)
-    24 arm terms, then ball position (3) and linear velocity (3), target position (3), start position
+    25 arm terms, then ball position (3) and linear velocity (3), target position (3), start position
     of the ball (3): 36 in all.
 
     ## Reward

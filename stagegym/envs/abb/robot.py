@@ -124,11 +124,12 @@ class ArmController:
             np.asarray(h.dof, dtype=np.int64),
             np.asarray(h.finger_qpos, dtype=np.int64),
             int(h.tcp),
+            int(h.gripper_ctrl),
         )
         # one-row views of the data (an MjData never moves its arrays)
         d = data
         self._data_rows = (d.qpos[None], d.ctrl[None], d.site_xpos[None], d.site_xmat[None], d.xanchor[None], d.xaxis[None])
-        self._obs_rows = (d.qpos[None], d.qvel[None], d.site_xpos[None], d.site_xmat[None])
+        self._obs_rows = (d.qpos[None], d.qvel[None], d.ctrl[None], d.site_xpos[None], d.site_xmat[None])
         self._bind_args()
 
     def _bind_args(self) -> None:
@@ -195,7 +196,7 @@ class ArmController:
         arm_apply(self._row, action[None], *self._apply_args)
 
     def obs_into(self, out: np.ndarray) -> None:
-        """The 24 arm terms of the state observation into ``out`` (a (1, n >= 24) float64 view)."""
+        """The 25 arm terms of the state observation into ``out`` (a (1, n >= 25) float64 view)."""
         arm_obs(self._row, out, *self._obs_args)
 
     # ---------------------------------------------------------------- state

@@ -43,7 +43,7 @@ class TetrisEnv(AbbDeskEnv):
     See :class:`~stagegym.envs.abb.base.AbbDeskEnv` (``ee``: 5-D tool deltas + grip).
 
     ## Observation (state)
-    24 arm terms, then block position (3), block orientation quaternion (4), block linear velocity (3),
+    25 arm terms, then block position (3), block orientation quaternion (4), block linear velocity (3),
     target position (3), target yaw as sin/cos (2): 39 in all.
 
     ## Reward
