@@ -5,9 +5,11 @@ mistake modes and random episodes (training seeds from 0), judge every stage-end
 (seeds from 100000, refused if they overlap) with ``boda``, ``boda-A`` and ``boda-B``, and write
 ``judgement.md`` (the whole table), ``judgement.jsonl`` (rows) and ``judgement_<demos>.png`` (F1 bars).
 
-Run: ``python benchmarks/boda/judgement.py [--tasks Tetris,PushBall,KitAssembly] [--demos 10,20,50] [--size 64]``.
-Data and models are cached under ``runs/boda/`` (a second run reuses them). ``--size`` other than 64 records
-both sets at that image size and writes ``judgement_s<size>.*`` (its data and models cached apart).
+Run: ``python benchmarks/boda/judgement.py [--tasks Tetris,PushBall,KitAssembly] [--demos 10,20,50] [--size 64] [--grip]``.
+Data and models are cached under ``--cache`` (default ``runs/boda/``; a second run reuses them). ``--size`` other
+than 64 records both sets at that image size and writes ``judgement_s<size>.*`` (its data and models cached
+apart); ``--grip`` fits the change module with the gripper's state terms (``BODAConfig.grip``) and writes
+``judgement_grip.*`` (models cached apart, the same data).
 """
 
 from __future__ import annotations
@@ -36,12 +38,12 @@ def suffix(size: int) -> str:
     return "" if size == 64 else f"_s{size}"
 
 
-def data(task: str, demos_max: int, size: int = 64) -> tuple[Path, Path]:
+def data(task: str, demos_max: int, size: int = 64, cache: Path = CACHE) -> tuple[Path, Path]:
     """Training set (``demos_max`` experts + negatives, seeds from 0) and held-out set (seeds from 100000),
     ``size`` x ``size`` frames."""
-    CACHE.mkdir(parents=True, exist_ok=True)
-    train = CACHE / f"{task}_train_{demos_max}{suffix(size)}.h5"
-    heldout = CACHE / f"{task}_heldout{suffix(size)}.h5"
+    cache.mkdir(parents=True, exist_ok=True)
+    train = cache / f"{task}_train_{demos_max}{suffix(size)}.h5"
+    heldout = cache / f"{task}_heldout{suffix(size)}.h5"
     env = f"stagegym/{task}-v0"
     if not train.exists():
         collect(env, demos_max, NEGATIVES, train, seed=0, width=size, height=size, max_steps=CAPS[task], progress=False)
@@ -51,9 +53,9 @@ def data(task: str, demos_max: int, size: int = 64) -> tuple[Path, Path]:
     return train, heldout
 
 
-def fitted(task: str, train: Path, demos: int, config: BODAConfig, size: int = 64) -> tuple[BODAReward, float]:
+def fitted(task: str, train: Path, demos: int, config: BODAConfig, size: int = 64, cache: Path = CACHE) -> tuple[BODAReward, float]:
     """BODA on the first ``demos`` experts of ``train`` and all its negatives (cached model file)."""
-    path = CACHE / f"boda-{task}-{demos}{suffix(size)}.zip"
+    path = cache / f"boda-{task}-{demos}{suffix(size)}{'_grip' if config.grip else ''}.zip"
     if path.exists():
         return BODAReward.load(path), float("nan")
     ds = load(train)
@@ -72,16 +74,18 @@ def main() -> None:
     parser.add_argument("--demos", default="10,20,50")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--size", type=int, default=64, help="image size of both sets (default 64, the envs' default)")
+    parser.add_argument("--grip", action="store_true", help="the change module also reads the gripper's state terms (BODAConfig.grip)")
+    parser.add_argument("--cache", type=Path, default=CACHE, help="where data and models are kept (default runs/boda)")
     parser.add_argument("--out", type=Path, default=HERE)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     budgets = [int(d) for d in args.demos.split(",")]
     rows, fits = [], []
     for task in args.tasks.split(","):
-        train, heldout = data(task, max(budgets), args.size)
+        train, heldout = data(task, max(budgets), args.size, args.cache)
         held = load(heldout)
         for demos in budgets:
-            model, seconds = fitted(task, train, demos, BODAConfig(), args.size)
+            model, seconds = fitted(task, train, demos, BODAConfig(grip=args.grip), args.size, args.cache)
             overlap = {tuple(r) for r in model.train_seeds or []} & {tuple(r) for r in held.seed_ranges}
             if overlap:
                 raise SystemExit(f"held-out seeds overlap the training seeds {overlap}")
@@ -90,7 +94,7 @@ def main() -> None:
             fits.append({"task": task, "demos": demos, "fit_seconds": seconds, **{f"{k}_seconds": v for k, v in model.fit_seconds.items()}})
             print(task, demos, f"fit {seconds:.0f} s", flush=True)
     args.out.mkdir(parents=True, exist_ok=True)
-    tag = suffix(args.size)
+    tag = suffix(args.size) + ("_grip" if args.grip else "")
     with (args.out / f"judgement{tag}.jsonl").open("w") as f:
         for r in rows:
             f.write(json.dumps(r) + "\n")
@@ -101,7 +105,10 @@ def main() -> None:
         "# BODA judgement quality on held-out seeds",
         "",
         f"Reproduce: `python benchmarks/boda/judgement.py --tasks {args.tasks} --demos {args.demos}"
-        + ("" if args.size == 64 else f" --size {args.size}") + f"` ({args.threads} torch threads; {args.size}x{args.size} frames).",
+        + ("" if args.size == 64 else f" --size {args.size}") + (" --grip" if args.grip else "")
+        + ("" if args.cache == Path("runs/boda") else f" --cache {args.cache}")
+        + f"` ({args.threads} torch threads; {args.size}x{args.size} frames"
+        + ("; the change module also reads the gripper's state terms" if args.grip else "") + ").",
         f"Training: N expert demonstrations + {NEGATIVES} negatives (the experts' mistake modes and random actions, in turn), seeds from 0;",
         f"held-out: {HELDOUT} experts + {HELDOUT_NEGATIVES} negatives from seed 100000. Truth: the simulator's `stages_done` at the queried frame.",
         "Groups: `overall` (every query), per stage, and `hard: <mode>` (the mode's queries with the expert queries of the same stages).",

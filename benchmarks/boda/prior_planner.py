@@ -10,8 +10,10 @@ methods on held-out seeds (``--seeds``, from 1000): the clone alone (``bc``), ``
 success are the simulator's; BODA's passes are checked against it (a pass the simulator does not confirm
 within 3 steps is false).
 
-Run: ``python benchmarks/boda/prior_planner.py [--tasks PushBall,Tetris,KitAssembly] [--seeds 1000 1006]``
+Run: ``python benchmarks/boda/prior_planner.py [--tasks PushBall,Tetris,KitAssembly] [--seeds 1000 1006] [--methods ...]``
 -> ``prior_planner.md`` / ``.jsonl`` beside this script. Resumable: episodes already in the jsonl are kept.
+``--grip --cache runs/boda_jaw``: BODA with the gripper's state terms (``judgement.py --grip``'s models and data)
+-> ``prior_planner_grip.*``.
 """
 
 from __future__ import annotations
@@ -43,7 +45,7 @@ MAX_STEPS = {"Tetris": 150, "PushBall": 150, "KitAssembly": 170}
 def episode(task: str, method: str, seed: int, model, agent: CEMBCAgent) -> dict:
     """One episode of ``method`` on ``seed``: the simulator's outcome and BODA's verdicts along it."""
     if method == "cem-bc+boda":
-        env = BODAWrapper(gym.make(f"stagegym/{task}-v0", obs_mode="pixels", **model.env_kwargs()), model)
+        env = BODAWrapper(gym.make(f"stagegym/{task}-v0", **{"obs_mode": "pixels", **model.env_kwargs()}), model)
     else:
         env = make_reward("dense", gym.make(f"stagegym/{task}-v0"))
     if method == "bc":
@@ -66,11 +68,12 @@ def episode(task: str, method: str, seed: int, model, agent: CEMBCAgent) -> dict
             "boda_fails": len(log.fails)}  # fmt: skip
 
 
-def markdown(rows: list[dict], load: tuple[float, float], cfg) -> str:
+def markdown(rows: list[dict], load: tuple[float, float], cfg, flags: str = "") -> str:
     lines = [
         "# BODA-guided CEM around a behaviour clone (`cem-bc`), held-out seeds",
         "",
-        "Reproduce: `python benchmarks/boda/prior_planner.py`. BODA: 10 demonstrations + 24 negatives (seeds from 0); "
+        f"Reproduce: `python benchmarks/boda/prior_planner.py{flags}`. BODA: 10 demonstrations + 24 negatives (seeds from 0"
+        + ("; its change module also reads the gripper's state terms, `grip=True`" if "--grip" in flags else "") + "); "
         f"the clone: 10 expert demonstrations (seeds from 100000); planner: population {cfg.population}, elites "
         f"{cfg.elites}, horizon {cfg.horizon}, {cfg.iterations} rounds, replanning every {cfg.replan_every} steps, "
         f"{cfg.scoring} scoring, residual std {cfg.init_std}. S.R.: the mean of the per-stage "
@@ -100,16 +103,23 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--tasks", default="PushBall,Tetris,KitAssembly")
     parser.add_argument("--seeds", type=int, nargs=2, default=[1000, 1006], metavar=("FIRST", "END"))
+    parser.add_argument("--methods", default=",".join(METHODS), help=f"a subset of {','.join(METHODS)}")
+    parser.add_argument("--grip", action="store_true", help="BODA's change module also reads the gripper's state terms (BODAConfig.grip)")
+    parser.add_argument("--cache", type=Path, default=Path("runs/boda"), help="judgement.py's data and models (default runs/boda)")
     parser.add_argument("--out", type=Path, default=HERE)
     args = parser.parse_args()
+    methods = [m for m in args.methods.split(",") if m]
+    if set(methods) - set(METHODS):
+        parser.error(f"--methods: unknown {sorted(set(methods) - set(METHODS))}; known: {', '.join(METHODS)}")
     torch.set_num_threads(1)
-    out = args.out / "prior_planner.jsonl"
+    tag = "_grip" if args.grip else ""
+    out = args.out / f"prior_planner{tag}.jsonl"
     rows = [json.loads(line) for line in out.read_text().splitlines()] if out.exists() else []
     have = {(r["task"], r["method"], r["seed"]) for r in rows}
     load0 = os.getloadavg()[0]
     for task in args.tasks.split(","):
-        train, _ = data(task, 10)
-        model, _ = fitted(task, train, 10, BODAConfig())
+        train, _ = data(task, 10, cache=args.cache)
+        model, _ = fitted(task, train, 10, BODAConfig(grip=args.grip), cache=args.cache)
         seeds = range(*args.seeds)
         taken = [tuple(r) for r in model.train_seeds or []]
         if any(lo <= s <= hi for lo, hi in taken for s in seeds):
@@ -117,7 +127,7 @@ def main() -> None:
         # the agent as the bench builds it: its clone is also the `bc` row (Table I's 2 CEM rounds)
         agent = CEMBCAgent(demos=10)
         agent.learn(lambda: gym.make(f"stagegym/{task}-v0"), budget=Budget(planner_iterations=2, extras={"demos": 10}), seed=0)
-        for method in METHODS:
+        for method in methods:
             for seed in seeds:
                 if (task, method, seed) in have:
                     continue
@@ -128,8 +138,10 @@ def main() -> None:
                     f.write(json.dumps(row) + "\n")
                 print(f"{task} {method} seed {seed}: stages {row['stage']}, success {row['success']}, BODA passes {row['boda_passes']} "
                       f"(false {row['boda_false_passes']}), fails {row['boda_fails']} ({time.perf_counter() - t0:.0f} s)", flush=True)  # fmt: skip
-    md = markdown(rows, (load0, os.getloadavg()[0]), replace(CEMBCAgent.default_config(), iterations=2))
-    (args.out / "prior_planner.md").write_text(md)
+    flags = (" --grip" if args.grip else "") + ("" if args.cache == Path("runs/boda") else f" --cache {args.cache}")
+    flags += "" if methods == list(METHODS) else f" --methods {','.join(methods)}"
+    md = markdown(rows, (load0, os.getloadavg()[0]), replace(CEMBCAgent.default_config(), iterations=2), flags)
+    (args.out / f"prior_planner{tag}.md").write_text(md)
     print(md)
 
 

@@ -39,6 +39,16 @@ def proprio_dim(env_id: str) -> int | None:
     return int(value) if isinstance(value, (int, np.integer)) and value > 0 else None
 
 
+def grip_terms(env_id: str) -> tuple[int, ...] | None:
+    """The state terms of ``env_id`` that describe its gripper (``grip_terms`` of its class: on the ABB tasks
+    the jaw opening and the jaw target relative to it), or None where the env does not say."""
+    cls = _env_class(env_id)
+    value = getattr(cls, "grip_terms", None) if cls is not None else None
+    if not value or not all(isinstance(v, (int, np.integer)) and v >= 0 for v in value):
+        return None
+    return tuple(int(v) for v in value)
+
+
 def state_dim(env_id: str) -> int | None:
     """The length of ``env_id``'s state observation, from its class (``proprio_dim + task_obs_dim``), without
     making the env; None where the class does not say. A dataset recorded with another layout (an older

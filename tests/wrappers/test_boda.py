@@ -51,7 +51,8 @@ def model_path(model, tmp_path_factory):
 def _judge_by_stage(results: dict[int, bool]):
     calls = []
 
-    def judge(start, end, stage):
+    def judge(start, end, stage, start_grip, end_grip):
+        assert start_grip.shape == end_grip.shape == (len(stage), 0)  # an images-only machine
         calls.append(stage.tolist())
         return np.array([results[int(s)] for s in stage])
 
@@ -142,8 +143,8 @@ def test_fit_learns_and_ablations_differ(model, ds):
         assert len(losses) >= 60 and np.mean(losses[-20:]) < np.mean(losses[:20]), name
     q = model.queries(ds)
     start, end = q.frames[q.start], q.frames[q.end]
-    a = model.judge(start, end, q.stage, ("action",))
-    b = model.judge(start, end, q.stage, ("change",))
+    a = model.judge(start, end, q.stage, modules=("action",))
+    b = model.judge(start, end, q.stage, modules=("change",))
     both = model.judge(start, end, q.stage)
     np.testing.assert_array_equal(both, a & b)  # BODA passes only when both modules pass
     assert not np.array_equal(a, b)  # the ablations judge differently
@@ -193,7 +194,7 @@ def test_wrapper_reports_fail_and_targets_the_previous_stage(model, ds, monkeypa
     m = BODAReward(model.config)
     m.classifiers, m.action, m.change, m.fitted_on, m.stage_names = model.classifiers, model.action, model.change, model.fitted_on, model.stage_names
     m.config = BODAConfig(**{**TINY, "alpha": 0.01})  # every frame looks done: BODA is asked at once
-    monkeypatch.setattr(m, "judge", lambda start, end, stage: stage == 0)
+    monkeypatch.setattr(m, "judge", lambda start, end, stage, *grips: stage == 0)
     env = BODAWrapper(gym.make(ENV, **ds.meta.env_kwargs), m)
     rewards, infos = _run(env, ds[0], steps=6)
     assert infos[0]["boda"] == "none"  # the reset frame starts stage 0
@@ -230,6 +231,42 @@ def test_save_load_round_trip_scores_the_same(model, model_path, ds):
     assert loaded.action.threshold == model.action.threshold and loaded.change.top == model.change.top
     assert loaded.env_kwargs() == {"width": 64, "height": 64, "camera": "desk_cam"}
     assert loaded.train_seeds == model.train_seeds and loaded.env_id == ENV
+
+
+def test_grip_model_reads_the_gripper_terms_and_keeps_them_in_its_file(ds, tmp_path):
+    """grip=True: the change module also reads the jaw opening and the jaw target term (state terms 14 and 24)
+    at a stage's start and end; they change its verdicts, the file keeps them, the env must give states."""
+    from stagegym.wrappers.boda.plugin import boda_env_kwargs
+
+    m = BODAReward(BODAConfig(**TINY, grip=True)).fit(ds)
+    assert m.grip_terms == [14, 24] and m.obs_keys == ("pixels", "state")
+    assert m.env_kwargs() == {"width": 64, "height": 64, "camera": "desk_cam", "obs_mode": "pixels+state"}
+    q = m.queries(ds)
+    assert q.grip.shape == (len(q.frames), 2)
+    np.testing.assert_array_equal(q.grip[:, 0], np.concatenate([ep.state[:, 14] for ep in ds.episodes]))
+    start, end, gs, ge = q.frames[q.start], q.frames[q.end], q.grip[q.start], q.grip[q.end]
+    p = m.change.probability(start, end, q.stage, gs, ge)
+    pressed = ge.copy()
+    pressed[:, 1] -= 0.005  # the same frames, the jaws now pressing 5 mm on something
+    assert np.abs(m.change.probability(start, end, q.stage, gs, pressed) - p).max() > 1e-3
+    with pytest.raises(ValueError, match="reads 2 gripper state terms"):
+        m.change.probability(start, end, q.stage)
+    path = tmp_path / "grip.zip"
+    m.save(path)
+    again = BODAReward.load(path)
+    assert again.grip_terms == [14, 24] and boda_env_kwargs(path)["obs_mode"] == "pixels+state"
+    np.testing.assert_allclose(again.change.probability(start, end, q.stage, gs, ge), p, atol=1e-6)
+    frames = ds[0].pixels[:2]
+    with pytest.raises(ValueError, match="obs_mode='pixels\\+state'"):
+        again.score({"pixels": frames}, again.init_state(2))
+    out, state = again.score({"pixels": frames, "state": ds[0].state[:2].astype(np.float32)}, again.init_state(2))
+    assert np.isfinite(out.reward).all() and state["start_grip"].shape == (2, 2)
+    np.testing.assert_array_equal(state["start_grip"], ds[0].state[:2][:, [14, 24]].astype(np.float32))
+    # a wrapped env made with the model's kwargs runs the recorded episode
+    env = BODAWrapper(gym.make(ENV, **again.env_kwargs()), again)
+    rewards, infos = _run(env, ds[0], steps=5)
+    assert len(rewards) == 5 and np.isfinite(rewards).all() and infos[-1]["boda"] in ("pass", "fail", "none")
+    assert again.with_options(alpha=0.5).config.grip  # a run-time option leaves what was learned alone
 
 
 def test_corrupt_or_mismatched_model_files_give_clear_errors(model_path, tmp_path, ds):

@@ -46,6 +46,12 @@ class BODAConfig:
         margin: contrastive margin (unit embeddings, distances in [0, 2]).
         crop_top: the environment-change module sees rows ``crop_top * H`` to ``H`` only: the desk
             below the back wall (see the package docstring for why a crop and not a mask).
+        grip: the environment-change module also reads the gripper's state terms (the env's
+            ``grip_terms``: on the ABB tasks the jaw opening and the jaw target relative to it) at the
+            stage's start and end, so what the hand holds is part of the outcome it judges: a grasp that
+            closed on nothing and one that caught the object look alike at 64x64 but not to the gripper.
+            Off by default (the paper's modules read images only); the model then needs
+            ``obs_mode="pixels+state"``.
         classifier_steps, action_steps, change_steps: optimiser steps of each network; batch, lr.
         calibration: share of each episode kind kept out of training to calibrate the two modules'
             thresholds on (0: calibrate on the training episodes).
@@ -74,6 +80,7 @@ class BODAConfig:
     dim: int = 32
     margin: float = 1.0
     crop_top: float = 0.3
+    grip: bool = False
     classifier_steps: int = 2000
     action_steps: int = 500
     change_steps: int = 600

@@ -42,7 +42,8 @@ class Scores:
 def judge_all(model: BODAReward, q: Queries) -> dict[str, np.ndarray]:
     """Each variant's verdict on every query."""
     start, end = q.frames[q.start], q.frames[q.end]
-    return {variant: model.judge(start, end, q.stage, modules) for variant, modules in VARIANTS.items()}
+    grips = (q.grip[q.start], q.grip[q.end]) if q.grip.shape[1] else (None, None)
+    return {variant: model.judge(start, end, q.stage, *grips, modules=modules) for variant, modules in VARIANTS.items()}
 
 
 def judgement_rows(model: BODAReward, q: Queries, *, task: str, demos: int) -> list[dict]:

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import json
 import zipfile
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -40,6 +40,8 @@ class BODADocument:
     change_threshold: float
     crop_top_row: int
     instruction_sets: int
+    #: the state terms the change module reads (``config.grip``); files written before the option hold none
+    grip_terms: list[int] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         if not 1 <= len(self.stage_names) <= 64:
@@ -50,6 +52,8 @@ class BODADocument:
             raise ValueError(f"instruction_sets must be >= 1, got {self.instruction_sets}")
         if not all(np.isfinite([self.action_threshold, self.change_threshold])):
             raise ValueError("the thresholds must be finite")
+        if bool(self.grip_terms) != bool(self.config.grip) or not all(0 <= t < 4096 for t in self.grip_terms):
+            raise ValueError(f"grip_terms={self.grip_terms} do not fit config.grip={self.config.grip} (state terms 0-4095, some iff grip)")
 
 
 def save_model(model: BODAReward, path: str | Path) -> None:
@@ -59,7 +63,7 @@ def save_model(model: BODAReward, path: str | Path) -> None:
     classifiers, action, change, fitted = model._fitted()  # noqa: SLF001 - the model's own file writer
     doc = BODADocument(
         MODEL_FORMAT, MODEL_VERSION, model.config, fitted, list(model.stage_names), model.seeds,
-        float(action.threshold), float(change.threshold), int(change.top), int(action.prototypes.shape[0]),
+        float(action.threshold), float(change.threshold), int(change.top), int(action.prototypes.shape[0]), list(model.grip_terms),
     )  # fmt: skip
     arrays = {
         **weights(classifiers.net, "classifiers."), **weights(action.net, "action."), **weights(change.net, "change."),
@@ -99,7 +103,7 @@ def load_model(cls: type[BODAReward], path: str | Path) -> BODAReward:
     if not all(np.issubdtype(v.dtype, np.floating) and np.isfinite(v).all() for v in arrays.values()):
         raise bad("the weights are not all finite floats")
     cfg, s, m = doc.config, len(doc.stage_names), doc.instruction_sets
-    nets = {"classifiers.": StageNet(s), "action.": ActionNet(cfg.dim), "change.": ChangeNet(cfg.dim)}
+    nets = {"classifiers.": StageNet(s), "action.": ActionNet(cfg.dim), "change.": ChangeNet(cfg.dim, len(doc.grip_terms))}
     for prefix, net in nets.items():
         try:
             load_weights(net, arrays, prefix)
@@ -114,4 +118,5 @@ def load_model(cls: type[BODAReward], path: str | Path) -> BODAReward:
     model.action = ActionModule(nets["action."], arrays["action_prototypes"], doc.action_threshold)
     model.change = ChangeModule(nets["change."], arrays["change_prototypes"], doc.change_threshold, doc.crop_top_row)
     model.fitted_on, model.stage_names, model.seeds = doc.fitted_on, list(doc.stage_names), doc.train_seeds
+    model.grip_terms = list(doc.grip_terms)
     return model

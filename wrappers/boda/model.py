@@ -20,14 +20,14 @@ from stagegym.wrappers.model_file import FittedOn
 
 
 class BODAReward(RewardModel):
-    """Stage-wise reward judged by BODA (see the package docstring). Observation only: it reads ``pixels``.
+    """Stage-wise reward judged by BODA (see the package docstring). Observation only: it reads ``pixels``
+    (and, with :attr:`BODAConfig.grip`, the gripper's terms of ``state``).
 
     ``score`` is pure: the stage machine (:mod:`.machine`) lives in the reward state, so a planner scores
     candidates from copies of the live state. ``judge`` is BODA itself, for evaluation.
     """
 
     name: ClassVar[str] = "boda"
-    obs_keys = ("pixels",)
 
     def __init__(self, config: BODAConfig | None = None, **kwargs: Any) -> None:
         if config is not None and kwargs:
@@ -37,6 +37,8 @@ class BODAReward(RewardModel):
         self.action: ActionModule | None = None
         self.change: ChangeModule | None = None
         self.fitted_on: FittedOn | None = None
+        #: the state terms the change module reads beside the frames (empty: images only)
+        self.grip_terms: list[int] = []
         self.stage_names: list[str] = []
         self.seeds: list[list[int]] = []
         self.fit_seconds: dict[str, float] = {}
@@ -55,8 +57,14 @@ class BODAReward(RewardModel):
     def train_seeds(self) -> list[list[int]] | None:
         return [list(r) for r in self.seeds] or None
 
+    @property
+    def obs_keys(self) -> tuple[str, ...]:  # type: ignore[override]
+        return ("pixels", "state") if self.grip_terms else ("pixels",)
+
     def env_kwargs(self) -> dict[str, Any]:
-        return self.fitted_on.image_kwargs() if self.fitted_on is not None else {}
+        if self.fitted_on is None:
+            return {}
+        return {**self.fitted_on.image_kwargs(), **({"obs_mode": "pixels+state"} if self.grip_terms else {})}
 
     def with_options(self, **options: Any) -> BODAReward:
         """This fitted model with run-time options changed (``variant``, ``alpha``, ``reward``, ...)."""
@@ -73,7 +81,19 @@ class BODAReward(RewardModel):
 
     def init_state(self, batch: int = 1) -> RewardState:
         fitted = self._fitted()[3]
-        return machine.init_state(int(batch), fitted.height, fitted.width)
+        return machine.init_state(int(batch), fitted.height, fitted.width, len(self.grip_terms))
+
+    def _grips(self, observations: dict[str, np.ndarray], b: int) -> np.ndarray:
+        """The gripper's state terms of each observation ``(B, G)`` (zero-width for an images-only model)."""
+        if not self.grip_terms:
+            return np.zeros((b, 0), np.float32)
+        state = observations.get("state")
+        if state is None:
+            raise ValueError("this BODA model reads the gripper's state terms (grip=True): make the env with obs_mode='pixels+state'.")
+        state = np.asarray(state)
+        if state.ndim != 2 or len(state) != b or state.shape[1] <= max(self.grip_terms):
+            raise ValueError(f"the boda reward needs states (B={b}, > {max(self.grip_terms)} terms) beside the frames; got shape {state.shape}.")
+        return state[:, self.grip_terms].astype(np.float32)
 
     def score(self, observations: dict[str, np.ndarray], state: RewardState) -> tuple[RewardOutput, RewardState]:
         classifiers, _, _, fitted = self._fitted()
@@ -84,11 +104,12 @@ class BODAReward(RewardModel):
                 f"the boda reward scores uint8 frames (B, {fitted.height}, {fitted.width}, 3), one per episode of the state "
                 f"(B={b}); got {pixels.dtype} {pixels.shape}."
             )
-        machine.check_state(state, b, fitted.height, fitted.width)
+        machine.check_state(state, b, fitted.height, fitted.width, len(self.grip_terms))
+        grips = self._grips(observations, b)
         cfg = self.config
         with _threads(cfg.threads):
             probs = classifiers(pixels)
-            new, verdict, target = machine.step(probs, pixels, state, self.judge, cfg.alpha)
+            new, verdict, target = machine.step(probs, pixels, state, self.judge, cfg.alpha, grips)
         S = self.num_stages
         phi = machine.potential(new["stage"], new["mode"], probs, S)
         phi = np.where(new["stage"] >= S, 1.0, phi)
@@ -103,16 +124,18 @@ class BODAReward(RewardModel):
         return RewardOutput(reward=reward.astype(np.float64), stage=new["stage"].copy(), potential=phi, extras=extras), new
 
     # ------------------------------------------------------------------ BODA
-    def judge(self, start: np.ndarray, end: np.ndarray, stage: np.ndarray, modules: tuple[str, ...] | None = None) -> np.ndarray:
-        """BODA's verdict on stage ends: ``stage[i]`` done between ``start[i]`` and ``end[i]``? The modules
-        of the configured variant must all agree (``modules`` overrides the variant)."""
+    def judge(self, start: np.ndarray, end: np.ndarray, stage: np.ndarray, start_grip: np.ndarray | None = None,
+              end_grip: np.ndarray | None = None, modules: tuple[str, ...] | None = None) -> np.ndarray:  # fmt: skip
+        """BODA's verdict on stage ends: ``stage[i]`` done between ``start[i]`` and ``end[i]``? (``start_grip`` /
+        ``end_grip``: the gripper's terms then, for a model fitted with ``grip``.) The modules of the configured
+        variant must all agree (``modules`` overrides the variant)."""
         _, action, change, _ = self._fitted()
         modules = modules if modules is not None else self.config.modules
         ok = np.ones(len(stage), bool)
         if "action" in modules:
             ok &= action.judge(end, stage)
         if "change" in modules:
-            ok &= change.judge(start, end, stage)
+            ok &= change.judge(start, end, stage, start_grip, end_grip)
         return ok
 
     # ------------------------------------------------------------------ fitting
@@ -125,10 +148,11 @@ class BODAReward(RewardModel):
         meta = ds.meta
         lengths = median_stage_lengths(ds)
         roles = {k.split(":", 1)[1]: cfg.role(k.split(":", 1)[1]) for k in ds.kinds() if k.startswith("mistake:")}
+        self.grip_terms = _grip_terms(meta.env_id) if cfg.grip else []
         train_ds, calib_ds = calibration_split(ds, cfg.calibration, cfg.seed)
-        queries = build_queries(train_ds, lengths, roles, training=True)
-        calib = build_queries(calib_ds, lengths, roles, training=True)
-        inst = instructions(train_ds, cfg.spans, cfg.jitter, cfg.seed)
+        queries = build_queries(train_ds, lengths, roles, training=True, grip_terms=self.grip_terms)
+        calib = build_queries(calib_ds, lengths, roles, training=True, grip_terms=self.grip_terms)
+        inst = instructions(train_ds, cfg.spans, cfg.jitter, cfg.seed, self.grip_terms)
         common = {"batch": cfg.batch, "lr": cfg.lr, "seed": cfg.seed, "max_seconds": cfg.max_seconds}
         with _threads(cfg.threads):
             t0 = time.perf_counter()
@@ -160,7 +184,7 @@ class BODAReward(RewardModel):
 
         ds = load(dataset) if isinstance(dataset, (str, Path)) else dataset
         roles = {k.split(":", 1)[1]: self.config.role(k.split(":", 1)[1]) for k in ds.kinds() if k.startswith("mistake:")}
-        return build_queries(ds, median_stage_lengths(ds), roles)
+        return build_queries(ds, median_stage_lengths(ds), roles, grip_terms=self.grip_terms)
 
     # ------------------------------------------------------------------ files
     def save(self, path: str | Path) -> None:
@@ -173,6 +197,15 @@ class BODAReward(RewardModel):
         from stagegym.wrappers.boda.files import load_model
 
         return load_model(cls, path)
+
+
+def _grip_terms(env_id: str) -> list[int]:
+    from stagegym.envs.registry import grip_terms
+
+    terms = grip_terms(env_id)
+    if not terms:
+        raise ValueError(f"{env_id} does not say which state terms describe its gripper (grip_terms); fit BODA with grip=False.")
+    return list(terms)
 
 
 def calibration_split(ds: Any, share: float, seed: int) -> tuple[Any, Any]:

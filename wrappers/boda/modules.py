@@ -10,7 +10,8 @@ training set grew):
 * action: the distance of the observation's embedding to the *nearest* instruction image of the stage
   (instructions differ in where the objects are) is below ``threshold``;
 * environment change: the comparator's mean probability over the stage's instruction changes that
-  they show the same change as the observed one is above ``threshold``.
+  they show the same change as the observed one is above ``threshold`` (with ``grip``, a change is the
+  workspace crops and the gripper's state terms at the stage's start and end).
 """
 
 from __future__ import annotations
@@ -152,6 +153,13 @@ class ChangeModule:
     def crop(self, frames: np.ndarray) -> torch.Tensor:
         return to_tensor(np.asarray(frames)[:, self.top :])
 
+    def _grip(self, grip: np.ndarray | None, n: int) -> torch.Tensor | None:
+        if not self.net.grip:
+            return None
+        if grip is None or np.shape(grip) != (n, self.net.grip):
+            raise ValueError(f"this BODA model's change module reads {self.net.grip} gripper state terms per frame; got {None if grip is None else np.shape(grip)} for {n} frames.")
+        return torch.as_tensor(np.asarray(grip, np.float32))
+
     @classmethod
     def fit(cls, inst: Instructions, q: Queries, calib: Queries, *, dim: int, margin: float, crop_top: float, steps: int, batch: int,
             lr: float, seed: int, max_seconds: float | None) -> tuple[ChangeModule, list[float]]:  # fmt: skip
@@ -161,12 +169,16 @@ class ChangeModule:
         Instruction changes of the same stage from two demonstrations are matches too."""
         m, s_count = inst.end.shape[:2]
         top = crop_rows(inst.end.shape[2], crop_top)
-        module = cls(seeded(seed, lambda: ChangeNet(dim)), np.zeros((m, s_count, dim), np.float32), 0.5, top)
+        grip = inst.end_grip.shape[-1]
+        module = cls(seeded(seed, lambda: ChangeNet(dim, grip)), np.zeros((m, s_count, dim), np.float32), 0.5, top)
         net = module.net
         flat = lambda a: a.reshape(m * s_count, *a.shape[2:])  # noqa: E731
         i_start, i_end = module.crop(flat(inst.start)), module.crop(flat(inst.end))
+        ig_start, ig_end = (torch.as_tensor(flat(g)) for g in (inst.start_grip, inst.end_grip))
         ins_stage = np.tile(np.arange(s_count), m)
         o_start, o_end = module.crop(q.frames[q.start]), module.crop(q.frames[q.end])
+        og = torch.as_tensor(q.grip) if grip else torch.zeros((len(q.frames), 0))
+        og_start, og_end = og[torch.as_tensor(q.start)], og[torch.as_tensor(q.end)]
         half = batch // 2
 
         def step(rng: np.random.Generator) -> torch.Tensor:
@@ -179,30 +191,37 @@ class ChangeModule:
             b_stage = np.where(rng.random(batch - half) < 0.5, ins_stage[a], rng.integers(0, s_count, size=batch - half))
             b = rng.integers(0, m, size=batch - half) * s_count + b_stage
             t = lambda arr, idx: arr[torch.as_tensor(idx)]  # noqa: E731
-            c_obs = net.embed(shift(torch.cat([t(o_start, qi), t(i_start, a)]), rng), shift(torch.cat([t(o_end, qi), t(i_end, a)]), rng))
-            c_ins = net.embed(shift(torch.cat([t(i_start, ii), t(i_start, b)]), rng), shift(torch.cat([t(i_end, ii), t(i_end, b)]), rng))
+            c_obs = net.embed(shift(torch.cat([t(o_start, qi), t(i_start, a)]), rng), shift(torch.cat([t(o_end, qi), t(i_end, a)]), rng),
+                              torch.cat([t(og_start, qi), t(ig_start, a)]), torch.cat([t(og_end, qi), t(ig_end, a)]))  # fmt: skip
+            c_ins = net.embed(shift(torch.cat([t(i_start, ii), t(i_start, b)]), rng), shift(torch.cat([t(i_end, ii), t(i_end, b)]), rng),
+                              torch.cat([t(ig_start, ii), t(ig_start, b)]), torch.cat([t(ig_end, ii), t(ig_end, b)]))  # fmt: skip
             same = torch.as_tensor(np.r_[same_q, ins_stage[a] == b_stage].astype(np.float32))
             bce = torch.nn.functional.binary_cross_entropy_with_logits(net.compare(c_ins, c_obs), same)
             return bce + contrastive(c_ins, c_obs, same, margin)
 
         losses = train(net, step, steps, lr, seed, max_seconds)
         with torch.inference_mode():
-            module.prototypes = net.embed(i_start, i_end).numpy().reshape(m, s_count, dim).astype(np.float32)
-        p = module.probability(calib.frames[calib.start], calib.frames[calib.end], calib.stage)
+            module.prototypes = net.embed(i_start, i_end, ig_start, ig_end).numpy().reshape(m, s_count, dim).astype(np.float32)
+        cg = calib.grip if grip else None
+        p = module.probability(calib.frames[calib.start], calib.frames[calib.end], calib.stage,
+                               None if cg is None else cg[calib.start], None if cg is None else cg[calib.end])  # fmt: skip
         module.threshold = calibrate(p, calib.change_label, higher_is_match=True)
         return module, losses
 
-    def probability(self, start: np.ndarray, end: np.ndarray, stage: np.ndarray) -> np.ndarray:
+    def probability(self, start: np.ndarray, end: np.ndarray, stage: np.ndarray, start_grip: np.ndarray | None = None,
+                    end_grip: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
         """Mean comparator probability, over the stage's instruction changes, that the observed change is the same."""
         stage = np.asarray(stage, np.int64)
         if len(stage) == 0:
             return np.zeros(0)
+        gs, ge = self._grip(start_grip, len(stage)), self._grip(end_grip, len(stage))
         with torch.inference_mode():
-            c = self.net.embed(self.crop(start), self.crop(end))  # (N, dim)
+            c = self.net.embed(self.crop(start), self.crop(end), gs, ge)  # (N, dim)
             protos = torch.as_tensor(self.prototypes[:, stage])  # (M, N, dim)
             m = protos.shape[0]
             logits = self.net.compare(protos.reshape(-1, protos.shape[-1]), c.repeat(m, 1)).reshape(m, -1)
             return torch.sigmoid(logits).mean(0).numpy().astype(np.float64)
 
-    def judge(self, start: np.ndarray, end: np.ndarray, stage: np.ndarray) -> np.ndarray:
-        return self.probability(start, end, stage) > self.threshold
+    def judge(self, start: np.ndarray, end: np.ndarray, stage: np.ndarray, start_grip: np.ndarray | None = None,
+              end_grip: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
+        return self.probability(start, end, stage, start_grip, end_grip) > self.threshold

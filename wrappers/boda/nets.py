@@ -7,6 +7,8 @@
 * :class:`ChangeNet` — Siamese network II: the change encoder ``N`` (``N_I`` and ``N_O`` share its
   weights) reads the workspace crops of a stage's start and end images and their difference, stacked
   as 9 channels, and embeds the change; the comparator reads two change embeddings and says whether they are the same.
+  With ``grip > 0`` the embedding also reads the gripper's terms at the start and the end and their change
+  (:attr:`~stagegym.wrappers.boda.config.BODAConfig.grip`), in centimetres (:data:`GRIP_SCALE`).
 
 All take uint8 ``(N, H, W, 3)`` frames; :func:`to_tensor` turns them into floats once.
 """
@@ -65,17 +67,30 @@ class ActionNet(nn.Module):
         return nn.functional.normalize(self.head(self.trunk(x)), dim=1)
 
 
-class ChangeNet(nn.Module):
-    """Siamese network II: ``embed(start, end)`` -> unit change embedding; ``compare(c1, c2)`` -> logit."""
+#: the gripper terms (metres) enter the change encoder in centimetres: a jaw pressing on an object is a few mm
+GRIP_SCALE = 100.0
 
-    def __init__(self, dim: int) -> None:
+
+class ChangeNet(nn.Module):
+    """Siamese network II: ``embed(start, end[, grip_start, grip_end])`` -> unit change embedding;
+    ``compare(c1, c2)`` -> logit."""
+
+    def __init__(self, dim: int, grip: int = 0) -> None:
         super().__init__()
+        self.grip = int(grip)
         self.trunk = conv_trunk(9)
-        self.head = nn.Linear(32 * 16, dim)
+        self.head = nn.Linear(32 * 16 + 3 * self.grip, dim)
         self.comparator = nn.Sequential(nn.Linear(2 * dim, 32), nn.ReLU(), nn.Linear(32, 1))
 
-    def embed(self, start: torch.Tensor, end: torch.Tensor) -> torch.Tensor:
-        return nn.functional.normalize(self.head(self.trunk(torch.cat([start, end, end - start], dim=1))), dim=1)
+    def embed(self, start: torch.Tensor, end: torch.Tensor, grip_start: torch.Tensor | None = None,
+              grip_end: torch.Tensor | None = None) -> torch.Tensor:  # fmt: skip
+        x = self.trunk(torch.cat([start, end, end - start], dim=1))
+        if self.grip:
+            if grip_start is None or grip_end is None:
+                raise ValueError(f"this change network also reads {self.grip} gripper terms at the stage's start and end; pass them")
+            gs, ge = grip_start * GRIP_SCALE, grip_end * GRIP_SCALE
+            x = torch.cat([x, gs, ge, ge - gs], dim=1)
+        return nn.functional.normalize(self.head(x), dim=1)
 
     def compare(self, c1: torch.Tensor, c2: torch.Tensor) -> torch.Tensor:
         return self.comparator(torch.cat([(c1 - c2).abs(), c1 * c2], dim=1)).squeeze(1)

@@ -19,7 +19,8 @@ mismatch for both.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -31,7 +32,8 @@ MISTAKE_FRACTIONS = (0.9, 1.0, 1.2)
 
 @dataclass
 class Queries:
-    """Parallel arrays, one row per query; ``start``/``end`` index :attr:`frames` (all episodes' pixels)."""
+    """Parallel arrays, one row per query; ``start``/``end`` index :attr:`frames` (all episodes' pixels) and
+    :attr:`grip` (the gripper's state terms of the same frames; zero-width unless asked for)."""
 
     frames: np.ndarray  # (N, H, W, 3) uint8
     start: np.ndarray  # (Q,) int
@@ -42,12 +44,14 @@ class Queries:
     change_label: np.ndarray  # (Q,) bool
     case: np.ndarray  # (Q,) str
     episode: np.ndarray  # (Q,) int, position of the episode in the dataset
+    grip: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), np.float32))  # (N, G) float32, aligned with frames
 
     def __len__(self) -> int:
         return int(len(self.stage))
 
     def select(self, mask: np.ndarray) -> Queries:
-        return Queries(self.frames, *(getattr(self, k)[mask] for k in ("start", "end", "stage", "truth", "action_label", "change_label", "case", "episode")))
+        keys = ("start", "end", "stage", "truth", "action_label", "change_label", "case", "episode")
+        return Queries(self.frames, *(getattr(self, k)[mask] for k in keys), grip=self.grip)
 
 
 def stage_starts(ends: np.ndarray) -> np.ndarray:
@@ -63,12 +67,26 @@ def median_stage_lengths(dataset: Dataset) -> np.ndarray:
     return np.maximum(np.median(np.stack(lengths), axis=0), 1.0)
 
 
-def build_queries(dataset: Dataset, lengths: np.ndarray, roles: dict[str, str] | None = None, *, training: bool = False) -> Queries:
+def grip_of(dataset: Dataset, terms: Sequence[int]) -> np.ndarray:
+    """The state terms ``terms`` of every frame of ``dataset`` ``(N, len(terms))`` float32 (zero-width for none)."""
+    terms = [int(t) for t in terms]
+    if not terms:
+        return np.zeros((sum(ep.num_frames for ep in dataset.episodes), 0), np.float32)
+    if any(getattr(ep, "state", None) is None for ep in dataset.episodes):
+        raise ValueError("this BODA model reads the gripper's state terms (grip=True): load the dataset with its states (load(path)).")
+    from stagegym.data import check_state_layout
+
+    check_state_layout(dataset)
+    return np.concatenate([np.asarray(ep.state)[:, terms] for ep in dataset.episodes]).astype(np.float32)
+
+
+def build_queries(dataset: Dataset, lengths: np.ndarray, roles: dict[str, str] | None = None, *, training: bool = False,
+                  grip_terms: Sequence[int] = ()) -> Queries:  # fmt: skip
     """Every query of ``dataset`` (see the module docstring); ``roles`` maps mistake modes to their role.
 
     ``training`` adds, for each expert stage, the two frames after its end (still the end's action and
     outcome) and premature frames at a quarter and three quarters of the stage, so the thresholds are
-    learned from more than one frame per stage end."""
+    learned from more than one frame per stage end. ``grip_terms``: the state terms kept beside the frames."""
     roles = roles or {}
     if any(ep.pixels is None for ep in dataset.episodes):
         raise ValueError("BODA reads camera frames: record the demonstrations with pixels (the default of `stagegym demos collect`).")
@@ -125,20 +143,23 @@ def build_queries(dataset: Dataset, lengths: np.ndarray, roles: dict[str, str] |
         frames=frames,
         start=np.asarray(cols[0], np.int64), end=np.asarray(cols[1], np.int64), stage=np.asarray(cols[2], np.int64),
         truth=np.asarray(cols[3], bool), action_label=np.asarray(cols[4], bool), change_label=np.asarray(cols[5], bool),
-        case=np.asarray(cols[6]), episode=np.asarray(cols[7], np.int64),
+        case=np.asarray(cols[6]), episode=np.asarray(cols[7], np.int64), grip=grip_of(dataset, grip_terms),
     )  # fmt: skip
 
 
 @dataclass
 class Instructions:
     """Instruction images per demonstration and span: ``start[m, s]`` / ``end[m, s]`` are the images at
-    the start and end of stage ``s`` (the start of stage 0 is the demonstration's first frame)."""
+    the start and end of stage ``s`` (the start of stage 0 is the demonstration's first frame); ``start_grip`` /
+    ``end_grip`` the gripper's state terms at those frames (zero-width unless asked for)."""
 
     start: np.ndarray  # (M, S, H, W, 3) uint8
     end: np.ndarray  # (M, S, H, W, 3) uint8
+    start_grip: np.ndarray  # (M, S, G) float32
+    end_grip: np.ndarray  # (M, S, G) float32
 
 
-def instructions(dataset: Dataset, spans: int, jitter: float, seed: int) -> Instructions:
+def instructions(dataset: Dataset, spans: int, jitter: float, seed: int, grip_terms: Sequence[int] = ()) -> Instructions:
     """The stage-end instruction images of the expert demonstrations at ``spans`` time spans
     (:func:`stagegym.data.instruction_images`), each paired with its stage's start image."""
     from stagegym.data import instruction_images
@@ -147,7 +168,16 @@ def instructions(dataset: Dataset, spans: int, jitter: float, seed: int) -> Inst
     by_id = {ep.id: ep for ep in dataset.episodes}
     first = np.stack([by_id[int(i)].pixels[0] for i in inst.episode])
     start = np.concatenate([first[:, None], inst.images[:, :-1]], axis=1)
-    return Instructions(start=start.astype(np.uint8), end=inst.images.astype(np.uint8))
+    terms = [int(t) for t in grip_terms]
+    m, s = inst.times.shape
+    end_grip = np.zeros((m, s, len(terms)), np.float32)
+    start_grip = np.zeros((m, s, len(terms)), np.float32)
+    if terms:
+        for j, (e, times) in enumerate(zip(inst.episode, inst.times, strict=True)):
+            state = np.asarray(by_id[int(e)].state)
+            end_grip[j] = state[np.asarray(times, np.int64)][:, terms]
+            start_grip[j] = np.concatenate([state[:1, terms], end_grip[j, :-1]])
+    return Instructions(start=start.astype(np.uint8), end=inst.images.astype(np.uint8), start_grip=start_grip, end_grip=end_grip)
 
 
 def progress_targets(ep) -> np.ndarray:

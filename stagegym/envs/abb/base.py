@@ -89,6 +89,8 @@ class AbbDeskEnv(StageEnv):
     """
 
     proprio_dim = 25
+    #: the state terms that say what the hand holds: jaw opening and jaw target relative to it
+    grip_terms = (14, 24)
 
     def __init__(self, *, control: str = "ee", **kwargs: Any) -> None:
         """``control``: ``"ee"`` (tool deltas, default) or ``"joint"``; ``kwargs``: :class:`StageEnv`'s."""
