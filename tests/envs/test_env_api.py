@@ -229,3 +229,19 @@ def test_env_ids_function_matches_gym_registry():
     registered = sorted(k for k in gym.registry if k.startswith("stagegym/"))
     assert registered == sorted([*stagegym.env_ids(), TEMPLATE_ENV_ID])
     assert gym.spec("stagegym/KitAssembly-v0").max_episode_steps == 300
+
+
+def test_grip_terms_name_the_jaw_opening_and_jaw_target():
+    """The ABB envs say which state terms are the gripper's (BODA's grip option reads them); an env without a
+    gripper says none, and BODA refuses grip there with the fix."""
+    from stagegym.envs.registry import grip_terms
+    from stagegym.wrappers.boda.model import _grip_terms
+
+    for env_id in ("stagegym/Tetris-v0", "stagegym/KitAssembly-v0", "stagegym/PushBall-v0"):
+        assert grip_terms(env_id) == (14, 24)
+    env = gym.make("stagegym/PushBall-v0")
+    obs, _ = env.reset(seed=0)
+    assert obs[14] == pytest.approx(env.unwrapped.arm.opening(), abs=1e-6)  # term 14: the jaw opening
+    assert grip_terms("stagegym/PileLoading-v0") is None and grip_terms("stagegym/NoSuch-v0") is None
+    with pytest.raises(ValueError, match="fit BODA with grip=False"):
+        _grip_terms("stagegym/PileLoading-v0")
