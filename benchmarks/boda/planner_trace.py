@@ -89,7 +89,7 @@ def classifier_at_ends(model: BODAReward, data: Path) -> list[dict]:
     alpha = model.config.alpha
     rows = []
     experts = [ep for ep in ds.episodes if ep.kind == "expert" and ep.success]
-    probs = [model.classifiers(ep.pixels) for ep in experts]
+    probs = [model.classifiers(ep.pixels, ep.state[:, : model.proprio_dim] if model.proprio_dim else None) for ep in experts]
     for s, name in enumerate(ds.meta.stage_names):
         at, near, early = [], [], []
         for ep, p in zip(experts, probs):

@@ -28,7 +28,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import torch
-from judgement import data, fitted  # noqa: E402  (the sibling script: the same data and models)
+from judgement import data, fitted, variant_tag  # noqa: E402  (the sibling script: the same data and models)
 from planner_trace import VerdictLog  # noqa: E402  (the same tally and rule for a pass that is on time)
 
 import stagegym  # noqa: F401
@@ -73,7 +73,8 @@ def markdown(rows: list[dict], load: tuple[float, float], cfg, flags: str = "") 
         "# BODA-guided CEM around a behaviour clone (`cem-bc`), held-out seeds",
         "",
         f"Reproduce: `python benchmarks/boda/prior_planner.py{flags}`. BODA: 10 demonstrations + 24 negatives (seeds from 0"
-        + ("; its change module also reads the gripper's state terms, `grip=True`" if "--grip" in flags else "") + "); "
+        + ("; its change module also reads the gripper's state terms, `grip=True`" if "--grip" in flags else "")
+        + ("; its stage classifiers also read the arm's state, `proprio=True`" if "--proprio" in flags else "") + "); "
         f"the clone: 10 expert demonstrations (seeds from 100000); planner: population {cfg.population}, elites "
         f"{cfg.elites}, horizon {cfg.horizon}, {cfg.iterations} rounds, replanning every {cfg.replan_every} steps, "
         f"{cfg.scoring} scoring, residual std {cfg.init_std}. S.R.: the mean of the per-stage "
@@ -105,6 +106,7 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, nargs=2, default=[1000, 1006], metavar=("FIRST", "END"))
     parser.add_argument("--methods", default=",".join(METHODS), help=f"a subset of {','.join(METHODS)}")
     parser.add_argument("--grip", action="store_true", help="BODA's change module also reads the gripper's state terms (BODAConfig.grip)")
+    parser.add_argument("--proprio", action="store_true", help="BODA's stage classifiers also read the arm's own state terms (BODAConfig.proprio)")
     parser.add_argument("--cache", type=Path, default=Path("runs/boda"), help="judgement.py's data and models (default runs/boda)")
     parser.add_argument("--out", type=Path, default=HERE)
     args = parser.parse_args()
@@ -112,14 +114,15 @@ def main() -> None:
     if set(methods) - set(METHODS):
         parser.error(f"--methods: unknown {sorted(set(methods) - set(METHODS))}; known: {', '.join(METHODS)}")
     torch.set_num_threads(1)
-    tag = "_grip" if args.grip else ""
+    config = BODAConfig(grip=args.grip, proprio=args.proprio)
+    tag = variant_tag(config)
     out = args.out / f"prior_planner{tag}.jsonl"
     rows = [json.loads(line) for line in out.read_text().splitlines()] if out.exists() else []
     have = {(r["task"], r["method"], r["seed"]) for r in rows}
     load0 = os.getloadavg()[0]
     for task in args.tasks.split(","):
         train, _ = data(task, 10, cache=args.cache)
-        model, _ = fitted(task, train, 10, BODAConfig(grip=args.grip), cache=args.cache)
+        model, _ = fitted(task, train, 10, config, cache=args.cache)
         seeds = range(*args.seeds)
         taken = [tuple(r) for r in model.train_seeds or []]
         if any(lo <= s <= hi for lo, hi in taken for s in seeds):
@@ -138,7 +141,7 @@ def main() -> None:
                     f.write(json.dumps(row) + "\n")
                 print(f"{task} {method} seed {seed}: stages {row['stage']}, success {row['success']}, BODA passes {row['boda_passes']} "
                       f"(false {row['boda_false_passes']}), fails {row['boda_fails']} ({time.perf_counter() - t0:.0f} s)", flush=True)  # fmt: skip
-    flags = (" --grip" if args.grip else "") + ("" if args.cache == Path("runs/boda") else f" --cache {args.cache}")
+    flags = (" --grip" if args.grip else "") + (" --proprio" if args.proprio else "") + ("" if args.cache == Path("runs/boda") else f" --cache {args.cache}")
     flags += "" if methods == list(METHODS) else f" --methods {','.join(methods)}"
     md = markdown(rows, (load0, os.getloadavg()[0]), replace(CEMBCAgent.default_config(), iterations=2), flags)
     (args.out / f"prior_planner{tag}.md").write_text(md)

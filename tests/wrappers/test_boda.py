@@ -269,6 +269,30 @@ def test_grip_model_reads_the_gripper_terms_and_keeps_them_in_its_file(ds, tmp_p
     assert again.with_options(alpha=0.5).config.grip  # a run-time option leaves what was learned alone
 
 
+def test_proprio_classifiers_read_the_arms_state_and_keep_its_scaling_in_the_file(ds, tmp_path):
+    """proprio=True: the stage classifiers also read the arm's 25 own state terms, standardised by the training
+    frames' statistics; the state moves C_s, the file keeps the weights and the scaling, scoring needs states."""
+    m = BODAReward(BODAConfig(**TINY, proprio=True, calibration=0.0)).fit(ds)  # no calibration split: fitted on all of ds
+    assert m.proprio_dim == 25 and m.grip_terms == [] and m.obs_keys == ("pixels", "state")
+    assert m.env_kwargs()["obs_mode"] == "pixels+state"
+    ep = ds[0]
+    own = ep.state[:, :25].astype(np.float32)
+    states = np.concatenate([e.state[:, :25] for e in ds.episodes if e.kind in ("expert", "random")])
+    np.testing.assert_allclose(m.classifiers.net.state_mean.numpy(), states.mean(0), rtol=1e-4, atol=1e-6)
+    p = m.classifiers(ep.pixels, own)
+    assert p.shape == (len(own), 3) and ((p >= 0) & (p <= 1)).all()
+    assert np.abs(m.classifiers(ep.pixels, own[::-1].copy()) - p).max() > 1e-3  # the same frames, other arm states
+    with pytest.raises(ValueError, match="read 25 state terms per frame"):
+        m.classifiers(ep.pixels)
+    path = tmp_path / "proprio.zip"
+    m.save(path)
+    again = BODAReward.load(path)
+    assert again.proprio_dim == 25
+    np.testing.assert_allclose(again.classifiers(ep.pixels, own), p, atol=1e-6)
+    out, _ = again.score({"pixels": ep.pixels[:2], "state": ep.state[:2].astype(np.float32)}, again.init_state(2))
+    assert np.isfinite(out.reward).all()
+
+
 def test_corrupt_or_mismatched_model_files_give_clear_errors(model_path, tmp_path, ds):
     truncated = tmp_path / "truncated.zip"
     truncated.write_bytes(model_path.read_bytes()[:200])

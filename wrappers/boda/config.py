@@ -52,6 +52,10 @@ class BODAConfig:
             closed on nothing and one that caught the object look alike at 64x64 but not to the gripper.
             Off by default (the paper's modules read images only); the model then needs
             ``obs_mode="pixels+state"``.
+        proprio: the stage classifiers ``C_s`` (the per-step reward and when BODA is asked) also read the
+            arm's own state terms (the env's ``proprio_dim`` leading ones), as the stage-terminal
+            reward's state head does. Off by default (the paper's are image classifiers); needs
+            ``obs_mode="pixels+state"``.
         classifier_steps, action_steps, change_steps: optimiser steps of each network; batch, lr.
         calibration: share of each episode kind kept out of training to calibrate the two modules'
             thresholds on (0: calibrate on the training episodes).
@@ -81,6 +85,7 @@ class BODAConfig:
     margin: float = 1.0
     crop_top: float = 0.3
     grip: bool = False
+    proprio: bool = False
     classifier_steps: int = 2000
     action_steps: int = 500
     change_steps: int = 600

@@ -42,6 +42,8 @@ class BODADocument:
     instruction_sets: int
     #: the state terms the change module reads (``config.grip``); files written before the option hold none
     grip_terms: list[int] = field(default_factory=list)
+    #: the arm's leading state terms the stage classifiers read (``config.proprio``); 0 for files before the option
+    proprio_dim: int = 0
 
     def __post_init__(self) -> None:
         if not 1 <= len(self.stage_names) <= 64:
@@ -54,6 +56,8 @@ class BODADocument:
             raise ValueError("the thresholds must be finite")
         if bool(self.grip_terms) != bool(self.config.grip) or not all(0 <= t < 4096 for t in self.grip_terms):
             raise ValueError(f"grip_terms={self.grip_terms} do not fit config.grip={self.config.grip} (state terms 0-4095, some iff grip)")
+        if (self.proprio_dim > 0) != bool(self.config.proprio) or not 0 <= self.proprio_dim <= 256:
+            raise ValueError(f"proprio_dim={self.proprio_dim} does not fit config.proprio={self.config.proprio} (0 to 256, > 0 iff proprio)")
 
 
 def save_model(model: BODAReward, path: str | Path) -> None:
@@ -64,6 +68,7 @@ def save_model(model: BODAReward, path: str | Path) -> None:
     doc = BODADocument(
         MODEL_FORMAT, MODEL_VERSION, model.config, fitted, list(model.stage_names), model.seeds,
         float(action.threshold), float(change.threshold), int(change.top), int(action.prototypes.shape[0]), list(model.grip_terms),
+        int(model.proprio_dim),
     )  # fmt: skip
     arrays = {
         **weights(classifiers.net, "classifiers."), **weights(action.net, "action."), **weights(change.net, "change."),
@@ -103,7 +108,7 @@ def load_model(cls: type[BODAReward], path: str | Path) -> BODAReward:
     if not all(np.issubdtype(v.dtype, np.floating) and np.isfinite(v).all() for v in arrays.values()):
         raise bad("the weights are not all finite floats")
     cfg, s, m = doc.config, len(doc.stage_names), doc.instruction_sets
-    nets = {"classifiers.": StageNet(s), "action.": ActionNet(cfg.dim), "change.": ChangeNet(cfg.dim, len(doc.grip_terms))}
+    nets = {"classifiers.": StageNet(s, doc.proprio_dim), "action.": ActionNet(cfg.dim), "change.": ChangeNet(cfg.dim, len(doc.grip_terms))}
     for prefix, net in nets.items():
         try:
             load_weights(net, arrays, prefix)
@@ -118,5 +123,5 @@ def load_model(cls: type[BODAReward], path: str | Path) -> BODAReward:
     model.action = ActionModule(nets["action."], arrays["action_prototypes"], doc.action_threshold)
     model.change = ChangeModule(nets["change."], arrays["change_prototypes"], doc.change_threshold, doc.crop_top_row)
     model.fitted_on, model.stage_names, model.seeds = doc.fitted_on, list(doc.stage_names), doc.train_seeds
-    model.grip_terms = list(doc.grip_terms)
+    model.grip_terms, model.proprio_dim = list(doc.grip_terms), int(doc.proprio_dim)
     return model

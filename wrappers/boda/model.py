@@ -15,7 +15,7 @@ from stagegym.contracts import RewardModel, RewardOutput, RewardState
 from stagegym.wrappers.boda import machine
 from stagegym.wrappers.boda.config import BODAConfig
 from stagegym.wrappers.boda.modules import ActionModule, ChangeModule, StageClassifiers
-from stagegym.wrappers.boda.samples import Queries, build_queries, instructions, median_stage_lengths, progress_targets
+from stagegym.wrappers.boda.samples import Queries, build_queries, grip_of, instructions, median_stage_lengths, progress_targets
 from stagegym.wrappers.model_file import FittedOn
 
 
@@ -39,6 +39,8 @@ class BODAReward(RewardModel):
         self.fitted_on: FittedOn | None = None
         #: the state terms the change module reads beside the frames (empty: images only)
         self.grip_terms: list[int] = []
+        #: how many leading state terms (the arm's own) the stage classifiers read (0: images only)
+        self.proprio_dim = 0
         self.stage_names: list[str] = []
         self.seeds: list[list[int]] = []
         self.fit_seconds: dict[str, float] = {}
@@ -58,13 +60,18 @@ class BODAReward(RewardModel):
         return [list(r) for r in self.seeds] or None
 
     @property
+    def reads_state(self) -> bool:
+        """Whether scoring needs the state beside the frames (``grip`` or ``proprio``)."""
+        return bool(self.grip_terms) or self.proprio_dim > 0
+
+    @property
     def obs_keys(self) -> tuple[str, ...]:  # type: ignore[override]
-        return ("pixels", "state") if self.grip_terms else ("pixels",)
+        return ("pixels", "state") if self.reads_state else ("pixels",)
 
     def env_kwargs(self) -> dict[str, Any]:
         if self.fitted_on is None:
             return {}
-        return {**self.fitted_on.image_kwargs(), **({"obs_mode": "pixels+state"} if self.grip_terms else {})}
+        return {**self.fitted_on.image_kwargs(), **({"obs_mode": "pixels+state"} if self.reads_state else {})}
 
     def with_options(self, **options: Any) -> BODAReward:
         """This fitted model with run-time options changed (``variant``, ``alpha``, ``reward``, ...)."""
@@ -83,17 +90,20 @@ class BODAReward(RewardModel):
         fitted = self._fitted()[3]
         return machine.init_state(int(batch), fitted.height, fitted.width, len(self.grip_terms))
 
-    def _grips(self, observations: dict[str, np.ndarray], b: int) -> np.ndarray:
-        """The gripper's state terms of each observation ``(B, G)`` (zero-width for an images-only model)."""
-        if not self.grip_terms:
-            return np.zeros((b, 0), np.float32)
+    def _states(self, observations: dict[str, np.ndarray], b: int) -> tuple[np.ndarray, np.ndarray | None]:
+        """The gripper's state terms of each observation ``(B, G)`` (zero-width for an images-only change module)
+        and the arm's own terms for the stage classifiers ``(B, proprio_dim)`` (None when they read images only)."""
+        if not self.reads_state:
+            return np.zeros((b, 0), np.float32), None
         state = observations.get("state")
         if state is None:
-            raise ValueError("this BODA model reads the gripper's state terms (grip=True): make the env with obs_mode='pixels+state'.")
+            raise ValueError("this BODA model reads state terms beside the frames (grip or proprio): make the env with obs_mode='pixels+state'.")
         state = np.asarray(state)
-        if state.ndim != 2 or len(state) != b or state.shape[1] <= max(self.grip_terms):
-            raise ValueError(f"the boda reward needs states (B={b}, > {max(self.grip_terms)} terms) beside the frames; got shape {state.shape}.")
-        return state[:, self.grip_terms].astype(np.float32)
+        need = max([*self.grip_terms, self.proprio_dim - 1]) + 1
+        if state.ndim != 2 or len(state) != b or state.shape[1] < need:
+            raise ValueError(f"the boda reward needs states (B={b}, >= {need} terms) beside the frames; got shape {state.shape}.")
+        grips = state[:, self.grip_terms].astype(np.float32)
+        return grips, (state[:, : self.proprio_dim].astype(np.float32) if self.proprio_dim else None)
 
     def score(self, observations: dict[str, np.ndarray], state: RewardState) -> tuple[RewardOutput, RewardState]:
         classifiers, _, _, fitted = self._fitted()
@@ -105,10 +115,10 @@ class BODAReward(RewardModel):
                 f"(B={b}); got {pixels.dtype} {pixels.shape}."
             )
         machine.check_state(state, b, fitted.height, fitted.width, len(self.grip_terms))
-        grips = self._grips(observations, b)
+        grips, own = self._states(observations, b)
         cfg = self.config
         with _threads(cfg.threads):
-            probs = classifiers(pixels)
+            probs = classifiers(pixels, own)
             new, verdict, target = machine.step(probs, pixels, state, self.judge, cfg.alpha, grips)
         S = self.num_stages
         phi = machine.potential(new["stage"], new["mode"], probs, S)
@@ -149,6 +159,7 @@ class BODAReward(RewardModel):
         lengths = median_stage_lengths(ds)
         roles = {k.split(":", 1)[1]: cfg.role(k.split(":", 1)[1]) for k in ds.kinds() if k.startswith("mistake:")}
         self.grip_terms = _grip_terms(meta.env_id) if cfg.grip else []
+        self.proprio_dim = _proprio_dim(meta.env_id) if cfg.proprio else 0
         train_ds, calib_ds = calibration_split(ds, cfg.calibration, cfg.seed)
         queries = build_queries(train_ds, lengths, roles, training=True, grip_terms=self.grip_terms)
         calib = build_queries(calib_ds, lengths, roles, training=True, grip_terms=self.grip_terms)
@@ -161,8 +172,12 @@ class BODAReward(RewardModel):
                 raise ValueError(f"no episodes of kinds {cfg.classifier_kinds} to fit the stage classifiers on ({ds.summary()}).")
             frames = np.concatenate([ep.pixels for ep in keep])
             done = np.concatenate([progress_targets(ep) if cfg.classifier_target == "progress" else ep.stages_done for ep in keep])
+            states = None
+            if self.proprio_dim:
+                states = grip_of(train_ds.select([i for i, ep in enumerate(train_ds.episodes) if ep.kind in cfg.classifier_kinds]),
+                                 range(self.proprio_dim))  # fmt: skip
             self.classifiers, self.losses["classifiers"] = StageClassifiers.fit(
-                frames, done, steps=cfg.classifier_steps, balance=cfg.classifier_target == "done", **common
+                frames, done, steps=cfg.classifier_steps, balance=cfg.classifier_target == "done", states=states, **common
             )
             t1 = time.perf_counter()
             self.action, self.losses["action"] = ActionModule.fit(inst, queries, calib, dim=cfg.dim, margin=cfg.margin, steps=cfg.action_steps, **common)
@@ -197,6 +212,15 @@ class BODAReward(RewardModel):
         from stagegym.wrappers.boda.files import load_model
 
         return load_model(cls, path)
+
+
+def _proprio_dim(env_id: str) -> int:
+    from stagegym.envs.registry import proprio_dim
+
+    d = proprio_dim(env_id)
+    if not d:
+        raise ValueError(f"{env_id} does not say which state terms are the robot's own (proprio_dim); fit BODA with proprio=False.")
+    return int(d)
 
 
 def _grip_terms(env_id: str) -> list[int]:

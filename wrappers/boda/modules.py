@@ -46,28 +46,36 @@ def f1_score(truth: np.ndarray, pred: np.ndarray) -> float:
     return 2 * tp / denom if denom else 1.0
 
 
-def _batched(fn, x: torch.Tensor, batch: int = 512) -> torch.Tensor:
+def _batched(fn, x: torch.Tensor, batch: int = 512, extra: torch.Tensor | None = None) -> torch.Tensor:
+    """``fn`` over ``x`` in batches (``extra``: a second input, batched alongside)."""
+    call = (lambda a, b: fn(a)) if extra is None else fn  # noqa: E731
     with torch.inference_mode():
-        return torch.cat([fn(x[i : i + batch]) for i in range(0, len(x), batch)]) if len(x) else fn(x)
+        if not len(x):
+            return call(x, extra)
+        return torch.cat([call(x[i : i + batch], None if extra is None else extra[i : i + batch]) for i in range(0, len(x), batch)])
 
 
 # ---------------------------------------------------------------------------------------------- C_s
 @dataclass
 class StageClassifiers:
-    """``C_s(o)`` for every stage (probabilities ``(N, S)``)."""
+    """``C_s(o)`` for every stage (probabilities ``(N, S)``), from the frame (and the arm's state, if fitted with it)."""
 
     net: StageNet
 
     @classmethod
     def fit(cls, frames: np.ndarray, done: np.ndarray, *, steps: int, batch: int, lr: float, seed: int, max_seconds: float | None,
-            balance: bool = True) -> tuple[StageClassifiers, list[float]]:  # fmt: skip
+            balance: bool = True, states: np.ndarray | None = None) -> tuple[StageClassifiers, list[float]]:  # fmt: skip
         """Multi-label BCE on ``done[t, s]`` (the stage record of the training frames, or soft progress
         targets). ``balance``: positives weighted by each stage's negative/positive ratio (capped at 30), for
         binary records whose stage ends are rare frames; off for soft targets, where a weight would move the
         optimum above the target (``w y / (w y + 1 - y)``) and make ``C_s`` reach alpha early in the stage."""
         x = to_tensor(frames)
         y = torch.as_tensor(np.asarray(done, np.float32))
-        net = seeded(seed, lambda: StageNet(y.shape[1]))
+        s = None if states is None else torch.as_tensor(np.asarray(states, np.float32))
+        net = seeded(seed, lambda: StageNet(y.shape[1], 0 if s is None else s.shape[1]))
+        if s is not None:
+            net.state_mean.copy_(s.mean(0))
+            net.state_std.copy_(s.std(0).clamp(min=1e-3))  # a term that never moves is not blown up
         n = len(x)
 
         # stage ends are rare frames (a few per episode for the last stages): weigh positives up to balance
@@ -76,13 +84,18 @@ class StageClassifiers:
 
         def step(rng: np.random.Generator) -> torch.Tensor:
             idx = torch.as_tensor(rng.integers(0, n, size=batch))
-            return torch.nn.functional.binary_cross_entropy_with_logits(net(shift(x[idx], rng)), y[idx], pos_weight=pos_weight)
+            logits = net(shift(x[idx], rng), None if s is None else s[idx])
+            return torch.nn.functional.binary_cross_entropy_with_logits(logits, y[idx], pos_weight=pos_weight)
 
         losses = train(net, step, steps, lr, seed, max_seconds)
         return cls(net), losses
 
-    def __call__(self, frames: np.ndarray) -> np.ndarray:
-        return torch.sigmoid(_batched(self.net, to_tensor(frames))).numpy().astype(np.float64)
+    def __call__(self, frames: np.ndarray, states: np.ndarray | None = None) -> np.ndarray:
+        d = self.net.state_dim
+        if d and (states is None or np.ndim(states) != 2 or np.shape(states) != (len(frames), d)):
+            raise ValueError(f"these stage classifiers read {d} state terms per frame beside it; got {None if states is None else np.shape(states)} for {len(frames)} frames.")
+        extra = torch.as_tensor(np.asarray(states, np.float32)) if d else None
+        return torch.sigmoid(_batched(self.net, to_tensor(frames), extra=extra)).numpy().astype(np.float64)
 
 
 # ---------------------------------------------------------------------------------------------- action

@@ -44,15 +44,29 @@ def conv_trunk(in_channels: int) -> nn.Sequential:
 
 
 class StageNet(nn.Module):
-    """``C_s`` for every stage: logits ``(N, S)``."""
+    """``C_s`` for every stage: logits ``(N, S)``. With ``state_dim > 0`` it also reads the arm's own state terms,
+    standardised by the training frames' mean and spread (buffers saved with the weights) and embedded by one
+    layer beside the image's features."""
 
-    def __init__(self, stages: int) -> None:
+    def __init__(self, stages: int, state_dim: int = 0) -> None:
         super().__init__()
+        self.state_dim = int(state_dim)
         self.trunk = conv_trunk(3)
-        self.head = nn.Sequential(nn.Linear(32 * 16, 64), nn.ReLU(), nn.Linear(64, stages))
+        extra = 0
+        if self.state_dim:
+            self.register_buffer("state_mean", torch.zeros(self.state_dim))
+            self.register_buffer("state_std", torch.ones(self.state_dim))
+            self.state = nn.Sequential(nn.Linear(self.state_dim, 64), nn.ReLU())
+            extra = 64
+        self.head = nn.Sequential(nn.Linear(32 * 16 + extra, 64), nn.ReLU(), nn.Linear(64, stages))
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.head(self.trunk(x))
+    def forward(self, x: torch.Tensor, state: torch.Tensor | None = None) -> torch.Tensor:
+        z = self.trunk(x)
+        if self.state_dim:
+            if state is None:
+                raise ValueError(f"these stage classifiers also read {self.state_dim} state terms of the arm; pass them")
+            z = torch.cat([z, self.state((state - self.state_mean) / self.state_std)], dim=1)
+        return self.head(z)
 
 
 class ActionNet(nn.Module):

@@ -64,13 +64,14 @@ def wrapper_for(variant: str):
 
 
 def boda_env_kwargs(model_path: str | Path | None = None, **options: Any) -> dict[str, Any]:
-    """The env kwargs the model at ``model_path`` needs (image size, camera; the state too for a ``grip`` model),
-    from its ``model.json`` alone."""
+    """The env kwargs the model at ``model_path`` needs (image size, camera; the state too for a ``grip`` or
+    ``proprio`` model), from its ``model.json`` alone."""
     del options
     if model_path is None:
         return {}
     doc = read_document(model_path)
-    return {**doc.fitted_on.image_kwargs(), **({"obs_mode": "pixels+state"} if doc.grip_terms else {})}
+    state = bool(doc.grip_terms) or doc.proprio_dim > 0
+    return {**doc.fitted_on.image_kwargs(), **({"obs_mode": "pixels+state"} if state else {})}
 
 
 make_boda, make_boda_a, make_boda_b = wrapper_for("boda"), wrapper_for("boda-A"), wrapper_for("boda-B")
