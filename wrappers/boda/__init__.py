@@ -32,7 +32,13 @@ a match for the action module and a mismatch for the change module, an outcome r
 (Push ``knock``) the other way round, so each module learns its own half of the judgement. The stage
 classifiers learn from experts and random episodes only (the mistakes are BODA's to catch).
 
-It reads observations only (``pixels``), never the env's ground-truth info. Files are zips of JSON and
+**Two options that read the arm's state** (off by default: the paper's modules read images). ``grip``: the
+environment-change module also reads the gripper's state terms at the stage's start and end (on the ABB
+tasks the jaw opening and the jaw target relative to it), so what the hand holds is part of the outcome.
+``proprio``: the stage classifiers also read the arm's own state terms. Both need ``obs_mode="pixels+state"``.
+
+It reads observations only (``pixels``, and ``state`` with those options), never the env's ground-truth
+info. Files are zips of JSON and
 safetensors (:mod:`.files`). By job: :mod:`.config`, :mod:`.nets` (torch networks), :mod:`.samples`
 (stage-end queries), :mod:`.modules` (fitting and judging), :mod:`.machine`, :mod:`.model`
 (:class:`BODAReward`), :mod:`.files`, :mod:`.plugin`, :mod:`.evaluate` (judgement quality).

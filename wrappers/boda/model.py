@@ -15,13 +15,14 @@ from stagegym.contracts import RewardModel, RewardOutput, RewardState
 from stagegym.wrappers.boda import machine
 from stagegym.wrappers.boda.config import BODAConfig
 from stagegym.wrappers.boda.modules import ActionModule, ChangeModule, StageClassifiers
-from stagegym.wrappers.boda.samples import Queries, build_queries, grip_of, instructions, median_stage_lengths, progress_targets
+from stagegym.wrappers.boda.samples import Queries, build_queries, instructions, median_stage_lengths, progress_targets, state_terms
 from stagegym.wrappers.model_file import FittedOn
 
 
 class BODAReward(RewardModel):
     """Stage-wise reward judged by BODA (see the package docstring). Observation only: it reads ``pixels``
-    (and, with :attr:`BODAConfig.grip`, the gripper's terms of ``state``).
+    (and ``state`` with :attr:`BODAConfig.grip`, the gripper's terms for the change module, or
+    :attr:`BODAConfig.proprio`, the arm's own terms for the stage classifiers).
 
     ``score`` is pure: the stage machine (:mod:`.machine`) lives in the reward state, so a planner scores
     candidates from copies of the live state. ``judge`` is BODA itself, for evaluation.
@@ -174,7 +175,7 @@ class BODAReward(RewardModel):
             done = np.concatenate([progress_targets(ep) if cfg.classifier_target == "progress" else ep.stages_done for ep in keep])
             states = None
             if self.proprio_dim:
-                states = grip_of(train_ds.select([i for i, ep in enumerate(train_ds.episodes) if ep.kind in cfg.classifier_kinds]),
+                states = state_terms(train_ds.select([i for i, ep in enumerate(train_ds.episodes) if ep.kind in cfg.classifier_kinds]),
                                  range(self.proprio_dim))  # fmt: skip
             self.classifiers, self.losses["classifiers"] = StageClassifiers.fit(
                 frames, done, steps=cfg.classifier_steps, balance=cfg.classifier_target == "done", states=states, **common

@@ -67,13 +67,14 @@ def median_stage_lengths(dataset: Dataset) -> np.ndarray:
     return np.maximum(np.median(np.stack(lengths), axis=0), 1.0)
 
 
-def grip_of(dataset: Dataset, terms: Sequence[int]) -> np.ndarray:
-    """The state terms ``terms`` of every frame of ``dataset`` ``(N, len(terms))`` float32 (zero-width for none)."""
+def state_terms(dataset: Dataset, terms: Sequence[int]) -> np.ndarray:
+    """The state terms ``terms`` of every frame of ``dataset`` ``(N, len(terms))`` float32 (zero-width for none):
+    the gripper's for the change module (``grip``), the arm's own for the stage classifiers (``proprio``)."""
     terms = [int(t) for t in terms]
     if not terms:
         return np.zeros((sum(ep.num_frames for ep in dataset.episodes), 0), np.float32)
     if any(getattr(ep, "state", None) is None for ep in dataset.episodes):
-        raise ValueError("this BODA model reads the gripper's state terms (grip=True): load the dataset with its states (load(path)).")
+        raise ValueError("this BODA model reads state terms beside the frames (grip or proprio): load the dataset with its states (load(path)).")
     from stagegym.data import check_state_layout
 
     check_state_layout(dataset)
@@ -143,7 +144,7 @@ def build_queries(dataset: Dataset, lengths: np.ndarray, roles: dict[str, str] |
         frames=frames,
         start=np.asarray(cols[0], np.int64), end=np.asarray(cols[1], np.int64), stage=np.asarray(cols[2], np.int64),
         truth=np.asarray(cols[3], bool), action_label=np.asarray(cols[4], bool), change_label=np.asarray(cols[5], bool),
-        case=np.asarray(cols[6]), episode=np.asarray(cols[7], np.int64), grip=grip_of(dataset, grip_terms),
+        case=np.asarray(cols[6]), episode=np.asarray(cols[7], np.int64), grip=state_terms(dataset, grip_terms),
     )  # fmt: skip
 
 
