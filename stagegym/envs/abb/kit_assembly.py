@@ -45,7 +45,7 @@ class KitAssemblyEnv(AbbDeskEnv):
 
     ## Observation (state)
     25 arm terms, then tray position (3) and quaternion (4), nut position (3) and quaternion (4),
-    tray target position (3) and yaw as sin/cos (2): 43 in all.
+    tray target position (3) and yaw as sin/cos (2): 44 in all.
 
     ## Reward
     ``sparse``: +1 per stage completed. ``dense``: potential-based shaping on stage progress.

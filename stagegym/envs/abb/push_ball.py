@@ -32,7 +32,7 @@ class PushBallEnv(AbbDeskEnv):
 
     ## Observation (state)
     25 arm terms, then ball position (3) and linear velocity (3), target position (3), start position
-    of the ball (3): 36 in all.
+    of the ball (3): 37 in all.
 
     ## Reward
     ``sparse``: +1 per stage completed. ``dense``: potential-based shaping on stage progress.

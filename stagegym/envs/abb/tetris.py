@@ -44,7 +44,7 @@ class TetrisEnv(AbbDeskEnv):
 
     ## Observation (state)
     25 arm terms, then block position (3), block orientation quaternion (4), block linear velocity (3),
-    target position (3), target yaw as sin/cos (2): 39 in all.
+    target position (3), target yaw as sin/cos (2): 40 in all.
 
     ## Reward
     ``sparse``: +1 per stage completed. ``dense``: potential-based shaping on stage progress
