@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -74,7 +76,7 @@ def test_tetris_drop_lands_block_near_outline_but_is_not_put_down():
     near = 0
     for seed in range(6):
         u, info, _ = play_expert("stagegym/Tetris-v0", seed, mistake="drop")
-        near += u._xy_err() < 0.03
+        near += math.dist(u.block_pos()[:2], u.target_pos()[:2]) < 0.03
         assert info["stages_done"].tolist() == [True, True, True, False]
     assert near >= 4
 

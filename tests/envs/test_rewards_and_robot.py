@@ -144,3 +144,41 @@ def test_jaw_target_term_tells_a_pinch_from_an_empty_hand():
         obs, *_ = empty.step(np.array([0, 0, 0, 0, 1.0], np.float32))
         assert -1e-3 < obs[jaw] < 1e-4
     assert obs[14] < 2e-3 and abs(obs[jaw]) < 1e-4  # closed, and nothing held
+
+
+def test_tetris_contact_sensors_hold_what_the_contact_list_holds():
+    """Tetris checks its grasp (both pads pressing along the closing axis) and its touches (pads, desk) on three
+    contact sensors of the block, which the batched vector env can read for all its envs at once. At every step of
+    experts, their mistake modes, a noisy expert and random actions the sensors answer as MuJoCo's contact list
+    does, and no pad sensor runs out of contact slots (so none is missed)."""
+    from stagegym.envs.abb import kernels as K
+    from stagegym.envs.abb.base import AbbDeskEnv
+    from stagegym.envs.abb.tetris import PAD_SLOTS, TetrisEnv
+
+    env = TetrisEnv()
+    ids, sd = env._tetris_ids, env.data.sensordata
+    left, right, on_desk = ids[K.T_LEFT], ids[K.T_RIGHT], ids[K.T_DESK]
+    desk = np.array([env._desk_id])
+    counts = {"held": 0, "pads": 0, "desk": 0, "steps": 0}
+    rng = np.random.default_rng(0)
+    # the noisy expert of seed 4 also touches the block with one pad, without a grasp
+    for seed, mode, noise in [(0, None, 0.0), (1, "slip", 0.0), (2, "drop", 0.0), (3, "random", 0.0), (4, None, 0.3)]:
+        obs, _ = env.reset(seed=seed)
+        expert = None if mode == "random" else env.expert(mistake=mode, noise=noise, seed=seed)
+        for _ in range(200):
+            action = rng.uniform(-1, 1, 5).astype(np.float32) if expert is None else expert.act(obs)
+            obs, _, term, trunc, _ = env.step(action)
+            held = env._pinch(env._block_geoms)
+            assert held == AbbDeskEnv._pinch(env, env._block_geoms)  # the base class reads the contact list
+            pads = bool(sd[left] > 0 or sd[right] > 0)
+            assert pads == env._touching(env._pad_ids, env._block_geoms)
+            assert (sd[on_desk] > 0) == env._touching(desk, env._block_geoms)
+            assert max(sd[left], sd[right]) <= PAD_SLOTS
+            counts["held"] += held
+            counts["pads"] += pads
+            counts["desk"] += bool(sd[on_desk] > 0)
+            counts["steps"] += 1
+            if term or trunc:
+                break
+    # the episodes grasp, touch with one pad only and leave the desk: every answer was asked both ways
+    assert counts["held"] >= 60 and counts["pads"] > counts["held"] and counts["desk"] < counts["steps"]

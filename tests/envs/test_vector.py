@@ -408,10 +408,11 @@ def test_a_divergence_in_an_episodes_first_step_truncates_too():
         ref.close()
 
 
-def test_push_tracks_its_stages_on_the_rows_and_brings_the_envs_up_to_date_when_read():
-    """Push a Ball's hooks track the stages of all its envs on the batch's rows: a step copies no env's MjData
-    back out, and reading the envs (``envs``, ``call``, ``render``) first copies the ones behind."""
-    batched, ref = make_pair("stagegym/PushBall-v0", 3)
+@pytest.mark.parametrize(("env_id", "reading"), [("stagegym/PushBall-v0", "ball_pos"), ("stagegym/Tetris-v0", "block_pos")])
+def test_row_tracked_tasks_step_on_the_rows_and_bring_the_envs_up_to_date_when_read(env_id, reading):
+    """Push a Ball's and Tetris's hooks track the stages of all their envs on the batch's rows: a step copies no
+    env's MjData back out, and reading the envs (``envs``, ``call``, ``render``) first copies the ones behind."""
+    batched, ref = make_pair(env_id, 3)
     venv = batched.unwrapped
     try:
         assert venv._row_tracking
@@ -424,11 +425,11 @@ def test_push_tracks_its_stages_on_the_rows_and_brings_the_envs_up_to_date_when_
             out_b, out_r = batched.step(a), ref.step(a)
             assert_same(out_b, out_r, "step")
         assert shard.stale.tolist() == [True, True, True]  # stepped on the rows alone
-        positions = venv.call("ball_pos")
+        positions = venv.call(reading)
         assert not shard.stale.any()
         for i in range(3):
-            np.testing.assert_array_equal(positions[i], ref.envs[i].unwrapped.ball_pos())
-            for field in ("qpos", "qvel", "xpos", "site_xpos", "qacc_warmstart"):
+            np.testing.assert_array_equal(positions[i], getattr(ref.envs[i].unwrapped, reading)())
+            for field in ("qpos", "qvel", "xpos", "site_xpos", "qacc_warmstart", "sensordata"):
                 np.testing.assert_array_equal(getattr(venv._envs[i].data, field), getattr(ref.envs[i].unwrapped.data, field), err_msg=field)
         batched.step(acts[0])
         assert shard.stale.all() and venv.envs[1].data.time == ref.envs[1].unwrapped.data.time + 0.05 and not shard.stale.any()
@@ -437,16 +438,33 @@ def test_push_tracks_its_stages_on_the_rows_and_brings_the_envs_up_to_date_when_
         ref.close()
 
 
-def test_push_subclass_overriding_a_tracked_hook_is_tracked_per_env():
-    """A Push a Ball subclass with its own stage check is not row-tracked: its own code runs on copied envs."""
-    from stagegym.envs.abb.batched import PushBatchedHooks
+def test_kit_assembly_is_tracked_per_env():
+    """Kit Assembly's grasp checks read MuJoCo's contact list: its envs are copied out and tracked one by one."""
+    venv = gym.make_vec("stagegym/KitAssembly-v0", num_envs=4, vectorization_mode="vector_entry_point")
+    try:
+        assert not venv.unwrapped._row_tracking
+    finally:
+        venv.close()
+
+
+def test_subclass_overriding_a_tracked_hook_is_tracked_per_env():
+    """A Push a Ball or Tetris subclass with its own stage check (or, for Tetris, its own grasp check) is not
+    row-tracked: its own code runs on copied envs."""
+    from stagegym.envs.abb.batched import PushBatchedHooks, TetrisBatchedHooks
+    from stagegym.envs.abb.tetris import TetrisEnv
 
     class Stricter(PushBallEnv):
         def _stage_predicate(self, stage: int) -> bool:
             return False
 
+    class NoGrasp(TetrisEnv):
+        def _pinch(self, geoms: np.ndarray) -> bool:
+            return False
+
     assert PushBatchedHooks([PushBallEnv() for _ in range(2)]).tracks
     assert not PushBatchedHooks([Stricter() for _ in range(2)]).tracks
+    assert TetrisBatchedHooks([TetrisEnv() for _ in range(2)]).tracks
+    assert not TetrisBatchedHooks([NoGrasp() for _ in range(2)]).tracks
 
 
 def os_threads() -> int:

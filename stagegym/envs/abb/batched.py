@@ -6,24 +6,28 @@ the shard's physics rows (no per-env state copy), and each env's controller memo
 array here (``ArmController.use_state_row``). The same machine code runs for one env and for a batch, so a
 batched env's step equals a single env's bit for bit; ``tests/envs/test_vector.py`` checks it over episodes
 and resets. What stays per env: the task's own observation terms and stage checks, except for Push a Ball
-(:class:`PushBatchedHooks`), whose stage tracking and task terms are compiled kernels over the rows too, so
-its batched step copies no env's ``MjData`` back out. Tetris and Kit Assembly check grasps on MuJoCo's contact
-list, which ``mujoco.batch`` does not bind as an array: their envs are copied out after each step.
+(:class:`PushBatchedHooks`) and Tetris (:class:`TetrisBatchedHooks`), whose stage tracking and task terms are
+compiled kernels over the rows too (:class:`RowTrackedHooks`), so their batched step copies no env's ``MjData``
+back out. Tetris reads its grasp and touch checks from contact sensors of the model, which a batch binds as
+``sensordata``. Kit Assembly checks grasps of two objects on MuJoCo's contact list, which ``mujoco.batch`` does
+not bind as an array: its envs are copied out after each step.
 """
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from typing import TYPE_CHECKING
 
 import numpy as np
 
-from stagegym.envs.abb.kernels import arm_apply, arm_obs, push_task_obs, push_track
+from stagegym.envs.abb.kernels import arm_apply, arm_obs, push_task_obs, push_track, tetris_task_obs, tetris_track
 from stagegym.envs.guards import DIVERGENCE_WARNINGS
 from stagegym.envs.vector import BatchedHooks
 
 if TYPE_CHECKING:
     from stagegym.envs.abb.base import AbbDeskEnv
     from stagegym.envs.abb.push_ball import PushBallEnv
+    from stagegym.envs.abb.tetris import TetrisEnv
     from stagegym.sim.batched import PhysicsShard
 
 
@@ -72,26 +76,31 @@ class AbbBatchedHooks(BatchedHooks):
             envs[j]._task_obs_into(out[row])
 
 
-class PushBatchedHooks(AbbBatchedHooks):
-    """Push a Ball's hooks: the arm's, plus the stage tracking and the task's observation terms of all the
-    shard's envs on the batch's rows (``kernels.push_track``, the code the single env runs on its one-row
-    views), so a step copies no env's ``MjData`` back out."""
+class RowTrackedHooks(AbbBatchedHooks, ABC):
+    """The hooks of a task whose stage tracking and task observation terms are compiled kernels over the batch's
+    rows (the code the single env runs on its one-row views), so a step copies no env's ``MjData`` back out.
+    A subclass names the env class whose hooks the kernels reproduce (:meth:`family`), the width of each env's
+    episode-state row (``task_width``: the env keeps its episode constants or latches in a row of one array here,
+    ``use_task_row``) and runs its kernels in :meth:`track_rows` and :meth:`task_obs`."""
 
     #: the env hooks whose work :meth:`track` and :meth:`task_obs` do; a subclass of the env that overrides one
     #: of them is tracked per env instead (each env copied out after every step)
-    _TRACKED_HOOKS = ("_after_physics", "_physics_diverged", "_stage_predicate", "_stage_progress", "_compute_potential", "_task_obs_into", "_info")
+    _TRACKED_HOOKS: tuple[str, ...] = ("_after_physics", "_physics_diverged", "_stage_predicate", "_stage_progress", "_compute_potential", "_task_obs_into", "_info")
+    task_width = 0
 
-    def __init__(self, envs: list[PushBallEnv]) -> None:
+    @staticmethod
+    @abstractmethod
+    def family() -> type:
+        """The env class whose hooks the kernels reproduce."""
+
+    def __init__(self, envs: list[AbbDeskEnv]) -> None:
         super().__init__(envs)
-        from stagegym.envs.abb.push_ball import PushBallEnv
-
-        first = envs[0]
-        own = [h for h in self._TRACKED_HOOKS if getattr(type(first), h) is not getattr(PushBallEnv, h)]
+        first, family = envs[0], self.family()
+        own = [h for h in self._TRACKED_HOOKS if getattr(type(first), h) is not getattr(family, h)]
         self.tracks = not own
-        self._task = np.zeros((len(self.envs), 7))  # each env's episode constants, one row each
+        self._task = np.zeros((len(self.envs), self.task_width))  # each env's episode state, one row each
         for j, env in enumerate(self.envs):
             env.use_task_row(self._task[j : j + 1])
-        self._push_ids, self._push_consts = first._push_ids, first._push_consts
         self._num_stages = int(first._num_stages)
 
     def bind(self, shard: PhysicsShard) -> None:
@@ -104,9 +113,9 @@ class PushBatchedHooks(AbbBatchedHooks):
         super().close()
         self._xpos = self._mocap = self._warning = None
 
-    def task_obs(self, ids: np.ndarray, out: np.ndarray) -> None:
-        """Ball position and velocity, target and the ball's start (``PushBallEnv._task_obs``) from the rows."""
-        push_task_obs(ids.astype(np.int64, copy=False), out, self._qvel, self._xpos, self._mocap, self._task, self._push_ids)
+    @abstractmethod
+    def track_rows(self, rows, stage, seen, completed, unstable, potential) -> None:
+        """The task's tracking kernel over the batch's ``rows`` (see ``kernels.push_track``)."""
 
     def track(self, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         envs, local = self.envs, ids.tolist()
@@ -115,11 +124,7 @@ class PushBatchedHooks(AbbBatchedHooks):
         completed = np.empty(len(local), dtype=np.int64)
         unstable = np.empty(len(local), dtype=np.bool_)
         potential = np.empty(len(local))
-        qpos, _, site_xpos, _, _, _ = self._rows
-        push_track(
-            ids.astype(np.int64, copy=False), stage, seen, self._num_stages, self._warning, DIVERGENCE_WARNINGS, qpos, self._qvel,
-            self._xpos, self._mocap, site_xpos, self._task, self._push_ids, self._push_consts, completed, unstable, potential,
-        )  # fmt: skip
+        self.track_rows(ids.astype(np.int64, copy=False), stage, seen, completed, unstable, potential)
         for r, (j, c, u) in enumerate(zip(local, completed.tolist(), unstable.tolist())):
             env = envs[j]
             env._tick += 1
@@ -131,3 +136,71 @@ class PushBatchedHooks(AbbBatchedHooks):
                     env._stage = c + 1
                 env._potential = float(potential[r])
         return completed, unstable
+
+
+class PushBatchedHooks(RowTrackedHooks):
+    """Push a Ball's hooks: the arm's, plus the stage tracking and the task's observation terms of all the
+    shard's envs on the batch's rows (``kernels.push_track``)."""
+
+    task_width = 7  # the ball's start, the push line and the start pose (kernels.P_SX..)
+
+    @staticmethod
+    def family() -> type:
+        from stagegym.envs.abb.push_ball import PushBallEnv
+
+        return PushBallEnv
+
+    def __init__(self, envs: list[PushBallEnv]) -> None:
+        super().__init__(envs)
+        self._push_ids, self._push_consts = envs[0]._push_ids, envs[0]._push_consts
+
+    def task_obs(self, ids: np.ndarray, out: np.ndarray) -> None:
+        """Ball position and velocity, target and the ball's start (``PushBallEnv._task_obs``) from the rows."""
+        push_task_obs(ids.astype(np.int64, copy=False), out, self._qvel, self._xpos, self._mocap, self._task, self._push_ids)
+
+    def track_rows(self, rows, stage, seen, completed, unstable, potential) -> None:
+        qpos, _, site_xpos, _, _, _ = self._rows
+        push_track(
+            rows, stage, seen, self._num_stages, self._warning, DIVERGENCE_WARNINGS, qpos, self._qvel,
+            self._xpos, self._mocap, site_xpos, self._task, self._push_ids, self._push_consts, completed, unstable, potential,
+        )  # fmt: skip
+
+
+class TetrisBatchedHooks(RowTrackedHooks):
+    """Tetris's hooks: the arm's, plus the stage tracking (with the set-down latch and the grasp checks on the
+    model's contact sensors) and the task's observation terms on the batch's rows (``kernels.tetris_track``)."""
+
+    task_width = 1  # the set-down latch (kernels.T_PLACED)
+    _TRACKED_HOOKS = (*RowTrackedHooks._TRACKED_HOOKS, "_pinch", "_grasped")
+
+    @staticmethod
+    def family() -> type:
+        from stagegym.envs.abb.tetris import TetrisEnv
+
+        return TetrisEnv
+
+    def __init__(self, envs: list[TetrisEnv]) -> None:
+        super().__init__(envs)
+        self._tetris_ids, self._tetris_consts = envs[0]._tetris_ids, envs[0]._tetris_consts
+
+    def bind(self, shard: PhysicsShard) -> None:
+        super().bind(shard)
+        b = shard.batch
+        self._xquat, self._xmat, self._mocap_quat, self._sensordata = (b.bind(f) for f in ("xquat", "xmat", "mocap_quat", "sensordata"))
+
+    def close(self) -> None:
+        super().close()
+        self._xquat = self._xmat = self._mocap_quat = self._sensordata = None
+
+    def task_obs(self, ids: np.ndarray, out: np.ndarray) -> None:
+        """Block pose and velocity, target and its yaw (``TetrisEnv._task_obs``) from the rows."""
+        rows = ids.astype(np.int64, copy=False)
+        tetris_task_obs(rows, out, self._qvel, self._xpos, self._xquat, self._mocap, self._mocap_quat, self._tetris_ids)
+
+    def track_rows(self, rows, stage, seen, completed, unstable, potential) -> None:
+        qpos, _, site_xpos, site_xmat, _, _ = self._rows
+        tetris_track(
+            rows, stage, seen, self._num_stages, self._warning, DIVERGENCE_WARNINGS, qpos, self._qvel, self._xpos, self._xquat,
+            self._xmat, self._mocap, self._mocap_quat, site_xpos, site_xmat, self._sensordata, self._task, self._tetris_ids,
+            self._tetris_consts, completed, unstable, potential,
+        )  # fmt: skip

@@ -1,6 +1,6 @@
 """Compiled per-step kernels of the ABB arm: the controller (tool target, IK, clips, jaw) and the arm's
-observation terms, for one env or the rows of a batch; and Push a Ball's stage terms (predicate, shaping,
-potential, task observation, the whole stage tracking of a step), likewise.
+observation terms, for one env or the rows of a batch; and the stage terms of Push a Ball and Tetris (predicate,
+shaping, potential, task observation, the whole stage tracking of a step), likewise.
 
 Why compiled (numba): a control step's physics is 250-450 us and the Python around it was 60-100 us,
 spread over dozens of 1-3 us numpy and MuJoCo calls on 3- to 7-vectors; one call of a loop compiled to
@@ -324,6 +324,27 @@ def push_potential(k, num_stages, i, qpos, qvel, xpos, mocap_pos, site_xpos, tas
     return (k + min(max(p, 0.0), 0.999)) / num_stages
 
 
+@njit(cache=True)
+def _row_diverged(i, r, seen, warning, kinds, qpos, qvel, mocap_pos) -> bool:
+    """The divergence check of env row ``i`` after its physics, as ``StageEnv._physics_diverged`` does it for one
+    env: MuJoCo's warning counts of ``kinds`` (``warning[i, k, 1]``, as a ``mujoco.batch`` binds them) against
+    ``seen[r]`` (updated), and finite positions, velocities and mocap poses."""
+    count = 0
+    for k in kinds:
+        count += warning[i, k, 1]
+    finite = True
+    for v in qpos[i]:
+        finite &= math.isfinite(v)
+    for v in qvel[i]:
+        finite &= math.isfinite(v)
+    for row in mocap_pos[i]:
+        for v in row:
+            finite &= math.isfinite(v)
+    diverged = count > seen[r] or not finite
+    seen[r] = count
+    return diverged
+
+
 @njit(
     f"void({_I1}, int64[:], int64[:], int64, Array(int32, 3, 'A', readonly=True), int64[:], "
     f"{_R2}, {_R2}, {_R3}, {_R3}, {_R3}, {_R2}, {_I1}, Array(float64, 1, 'A', readonly=True), int64[:], boolean[:], float64[:])",
@@ -337,25 +358,191 @@ def push_track(rows, stage, seen, num_stages, warning, kinds, qpos, qvel, xpos, 
     outputs have one entry per row; ``potential`` is left alone for a diverged env (as the single env leaves its own)."""
     for r in range(rows.shape[0]):
         i = rows[r]
-        count = 0
-        for k in kinds:
-            count += warning[i, k, 1]
-        finite = True
-        for v in qpos[i]:
-            finite &= math.isfinite(v)
-        for v in qvel[i]:
-            finite &= math.isfinite(v)
-        for row in mocap_pos[i]:
-            for v in row:
-                finite &= math.isfinite(v)
-        diverged = count > seen[r] or not finite
-        seen[r] = count
-        unstable[r] = diverged
+        unstable[r] = _row_diverged(i, r, seen, warning, kinds, qpos, qvel, mocap_pos)
         completed[r] = -1
-        if diverged:
+        if unstable[r]:
             continue
         k = stage[r]
         if k < num_stages and push_predicate(k, i, qpos, qvel, xpos, mocap_pos, site_xpos, task, ids, consts):
             stage[r] = k + 1
             completed[r] = k
         potential[r] = push_potential(stage[r], num_stages, i, qpos, qvel, xpos, mocap_pos, site_xpos, task, ids, consts)
+
+
+# --------------------------------------------------------------------------- Tetris's stage terms
+# The stage predicate, shaping, set-down latch and task observation of Tetris, for one env or the rows of a
+# batch (as Push a Ball's above). The grasp and touch checks read three contact sensors of the model (each
+# pad against the block, with the contact normals; the desk against the block) instead of MuJoCo's contact
+# list, which a ``mujoco.batch`` does not bind: the sensors hold the same contacts (see ``TetrisEnv``).
+#: slots of ``ids``: block body, its first dof, target mocap, tool site, the sensors' addresses in
+#: ``sensordata`` (left pad, right pad, desk) and the contacts each pad sensor holds
+T_BLOCK, T_BLOCK_DOF, T_TARGET, T_TCP, T_LEFT, T_RIGHT, T_DESK, T_SLOTS = range(8)
+#: the thresholds of the stages (the docs of stagegym.envs.abb.tetris) and the block's half height, in the order of
+#: ``consts``, then the grasp point in the block frame (x, y, z)
+T_CONSTS = ("LIFT", "MOVE_TOL", "POS_TOL", "YAW_TOL", "HALF")
+#: the per-env episode state in ``task``: whether the block was set down while held (the latch)
+T_PLACED = 0
+#: a pad's contact counts as pressing when its normal is within ~45 degrees of the closing axis
+PINCH_COS = 0.7
+_TETRIS_ARGS = (
+    f"int64, int64, {_R2}, {_R3}, {_R3}, {_R3}, {_R3}, {_R3}, {_R3}, {_R3}, {_R2}, {_R2}, {_I1}, "
+    "Array(float64, 1, 'A', readonly=True)"
+)
+
+
+@njit(cache=True)
+def _pad_presses(i, adr, slots, sensordata, ax, ay, az) -> bool:
+    """Whether a pad sensor (``found`` then the normal, per contact slot) holds a contact whose normal lies along
+    the closing axis: ``|normal . axis| > PINCH_COS`` (a pad pressing on the object with its inner face)."""
+    n = min(int(sensordata[i, adr]), slots)
+    for j in range(n):
+        o = adr + 4 * j
+        if abs(sensordata[i, o + 1] * ax + sensordata[i, o + 2] * ay + sensordata[i, o + 3] * az) > PINCH_COS:
+            return True
+    return False
+
+
+@njit(cache=True)
+def tetris_held(i, site_xmat, sensordata, ids) -> bool:
+    """A two-sided pinch of the block: each pad presses on it along the closing axis (column 0 of the tool's
+    row-major rotation)."""
+    m = site_xmat[i, ids[T_TCP]]
+    ax, ay, az = m[0], m[3], m[6]
+    slots = ids[T_SLOTS]
+    return _pad_presses(i, ids[T_LEFT], slots, sensordata, ax, ay, az) and _pad_presses(i, ids[T_RIGHT], slots, sensordata, ax, ay, az)
+
+
+@njit(cache=True)
+def _wrapped(a) -> float:
+    period = 2.0 * math.pi
+    return (a + period / 2) % period - period / 2
+
+
+@njit(cache=True)
+def _quat_yaw(q) -> float:
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+@njit(cache=True)
+def _tetris_terms(i, xpos, xquat, mocap_pos, mocap_quat, ids, consts) -> tuple[float, float, float]:
+    """The block's lift above the desk, its distance to the outline in the desk plane and its yaw error."""
+    b, t = ids[T_BLOCK], ids[T_TARGET]
+    lift = xpos[i, b, 2] - consts[4]
+    err = math.hypot(xpos[i, b, 0] - mocap_pos[i, t, 0], xpos[i, b, 1] - mocap_pos[i, t, 1])
+    yaw_err = abs(_wrapped(_quat_yaw(xquat[i, b]) - _quat_yaw(mocap_quat[i, t])))
+    return lift, err, yaw_err
+
+
+@njit(f"boolean({_TETRIS_ARGS})", cache=True)
+def tetris_predicate(k, i, qvel, xpos, xquat, xmat, mocap_pos, mocap_quat, site_xpos, site_xmat, sensordata, task, ids, consts) -> bool:
+    """Whether stage ``k`` of Tetris holds in env row ``i``."""
+    lift, err, yaw_err = _tetris_terms(i, xpos, xquat, mocap_pos, mocap_quat, ids, consts)
+    if k < 3:
+        if not tetris_held(i, site_xmat, sensordata, ids):
+            return False
+        if k == 0:
+            return True
+        if k == 1:
+            return lift >= consts[0]
+        return lift >= 0.02 and err <= consts[1] and yaw_err <= consts[3]
+    # put down: released (no pad touches the block), upright, on the desk, at rest, on the outline, set down while held
+    v = ids[T_BLOCK_DOF]
+    speed = math.sqrt(qvel[i, v] * qvel[i, v] + qvel[i, v + 1] * qvel[i, v + 1] + qvel[i, v + 2] * qvel[i, v + 2])
+    touched = sensordata[i, ids[T_LEFT]] > 0 or sensordata[i, ids[T_RIGHT]] > 0
+    return (
+        task[i, T_PLACED] > 0.5
+        and not touched
+        and xmat[i, ids[T_BLOCK], 8] > 0.995
+        and abs(lift) < 0.004
+        and speed < 0.02
+        and err <= consts[2]
+        and yaw_err <= consts[3]
+    )
+
+
+@njit(f"float64({_TETRIS_ARGS})", cache=True)
+def tetris_progress(k, i, qvel, xpos, xquat, xmat, mocap_pos, mocap_quat, site_xpos, site_xmat, sensordata, task, ids, consts) -> float:
+    """The shaping term in [0, 1) of stage ``k`` in env row ``i``: tool to grasp point, lift, block to outline,
+    placement error."""
+    lift, err, _ = _tetris_terms(i, xpos, xquat, mocap_pos, mocap_quat, ids, consts)
+    if k == 0:
+        b, c = ids[T_BLOCK], ids[T_TCP]
+        u, v, w = consts[5], consts[6], consts[7]
+        d2 = 0.0
+        for a in range(3):
+            p = xpos[i, b, a] + xmat[i, b, 3 * a] * u + xmat[i, b, 3 * a + 1] * v + xmat[i, b, 3 * a + 2] * w
+            d2 += (site_xpos[i, c, a] - p) ** 2
+        return 1.0 - math.tanh(10.0 * math.sqrt(d2))
+    if k == 3:
+        return 1.0 - math.tanh(10.0 * (err + abs(lift)))
+    held = 1.0 if tetris_held(i, site_xmat, sensordata, ids) else 0.0
+    if k == 1:
+        return held * min(lift / consts[0], 1.0)
+    return held * (1.0 - math.tanh(8.0 * err))
+
+
+@njit(f"float64(int64, {_TETRIS_ARGS})", cache=True)
+def tetris_potential(k, num_stages, i, qvel, xpos, xquat, xmat, mocap_pos, mocap_quat, site_xpos, site_xmat, sensordata, task, ids, consts) -> float:
+    """``StageEnv``'s potential of env row ``i`` at stage ``k`` (see :func:`push_potential`)."""
+    if k >= num_stages:
+        return 1.0
+    p = tetris_progress(k, i, qvel, xpos, xquat, xmat, mocap_pos, mocap_quat, site_xpos, site_xmat, sensordata, task, ids, consts)
+    return (k + min(max(p, 0.0), 0.999)) / num_stages
+
+
+@njit(f"void(int64, int64, {_R3}, {_R3}, {_R2}, {_F2}, {_I1}, Array(float64, 1, 'A', readonly=True))", cache=True)
+def tetris_after_physics(k, i, xpos, site_xmat, sensordata, task, ids, consts) -> None:
+    """The set-down latch of env row ``i`` while it works on ``put_down`` (``k`` = 3): held by both pads, the block
+    touching the desk sets it, carried more than 1 cm above the desk clears it; once released it keeps its value
+    (``AbbDeskEnv._set_down_latch``)."""
+    if k < 3 or not tetris_held(i, site_xmat, sensordata, ids):
+        return
+    if sensordata[i, ids[T_DESK]] > 0:
+        task[i, T_PLACED] = 1.0
+    elif xpos[i, ids[T_BLOCK], 2] - consts[4] > 0.01:
+        task[i, T_PLACED] = 0.0
+
+
+@njit(f"void({_I1}, {_F2}, {_R2}, {_R3}, {_R3}, {_R3}, {_R3}, {_I1})", cache=True)
+def tetris_task_obs(rows, out, qvel, xpos, xquat, mocap_pos, mocap_quat, ids) -> None:
+    """Tetris's 15 task terms of each env ``rows[r]`` into ``out[r]``: block position, orientation (quaternion)
+    and linear velocity, target position, the target's yaw as sin and cos."""
+    b, v, t = ids[T_BLOCK], ids[T_BLOCK_DOF], ids[T_TARGET]
+    for r in range(rows.shape[0]):
+        i = rows[r]
+        o = out[r]
+        for k in range(3):
+            o[k] = xpos[i, b, k]
+            o[7 + k] = qvel[i, v + k]
+            o[10 + k] = mocap_pos[i, t, k]
+        for k in range(4):
+            o[3 + k] = xquat[i, b, k]
+        yaw = _quat_yaw(mocap_quat[i, t])
+        o[13], o[14] = math.sin(yaw), math.cos(yaw)
+
+
+@njit(
+    f"void({_I1}, int64[:], int64[:], int64, Array(int32, 3, 'A', readonly=True), int64[:], {_R2}, {_R2}, {_R3}, {_R3}, {_R3}, "
+    f"{_R3}, {_R3}, {_R3}, {_R3}, {_R2}, {_F2}, {_I1}, Array(float64, 1, 'A', readonly=True), int64[:], boolean[:], float64[:])",
+    cache=True,
+)
+def tetris_track(
+    rows, stage, seen, num_stages, warning, kinds, qpos, qvel, xpos, xquat, xmat, mocap_pos, mocap_quat, site_xpos, site_xmat,
+    sensordata, task, ids, consts, completed, unstable, potential,
+):  # fmt: skip
+    """One control step's stage tracking of the Tetris envs ``rows`` (see :func:`push_track`), with the set-down
+    latch between the divergence check and the predicate, as ``StageEnv._track_step`` runs ``_after_physics``."""
+    for r in range(rows.shape[0]):
+        i = rows[r]
+        unstable[r] = _row_diverged(i, r, seen, warning, kinds, qpos, qvel, mocap_pos)
+        completed[r] = -1
+        if unstable[r]:
+            continue
+        k = stage[r]
+        tetris_after_physics(k, i, xpos, site_xmat, sensordata, task, ids, consts)
+        args = (qvel, xpos, xquat, xmat, mocap_pos, mocap_quat, site_xpos, site_xmat, sensordata, task, ids, consts)
+        if k < num_stages and tetris_predicate(k, i, *args):
+            stage[r] = k + 1
+            completed[r] = k
+        potential[r] = tetris_potential(stage[r], num_stages, i, *args)

@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-import math
-
 import mujoco
 import numpy as np
 
+from stagegym.envs.abb import kernels as K
 from stagegym.envs.abb.base import (
     PROP_CONAFFINITY,
     PROP_CONTYPE,
@@ -18,6 +17,7 @@ from stagegym.envs.abb.base import (
     yaw_quat,
 )
 from stagegym.envs.abb.expert import CLOSED, OPEN, Phase, ScriptedExpert
+from stagegym.envs.abb.robot import FINGER_PADS
 from stagegym.spec import Stage
 
 CELL = 0.025  # edge of one tetromino cell (m)
@@ -30,10 +30,11 @@ GRASP_Z = HALF + 0.006  # tool height above the desk when the jaws hold the stem
 LIFT = 0.04  # "picked up": block raised at least this much
 POS_TOL, YAW_TOL = 0.015, 0.12  # put down in place: within 1.5 cm and about 7 degrees
 MOVE_TOL = 0.02
-
-
-def _yaw_error(a: float, b: float) -> float:
-    return abs(wrap_angle(a - b))
+#: contacts each pad's contact sensor holds (with their normals). A pad touches at most two cells of the block,
+#: and MuJoCo's box-box collider makes at most 8 contacts a pair; the most seen on one pad over 10,150 steps of
+#: experts, mistake modes, noisy experts and random actions was 8
+PAD_SLOTS = 16
+_FOUND, _NORMAL = 1 << int(mujoco.mjtConDataField.mjCONDATA_FOUND), 1 << int(mujoco.mjtConDataField.mjCONDATA_NORMAL)
 
 
 class TetrisEnv(AbbDeskEnv):
@@ -92,6 +93,22 @@ class TetrisEnv(AbbDeskEnv):
                 contype=PROP_CONTYPE,
                 conaffinity=PROP_CONAFFINITY,
             )
+        # the grasp and touch checks read these (kernels.tetris_held), not the contact list: the batched vector env
+        # binds sensordata as an array of all its envs' rows, which it cannot do with the contact list
+        for name, geom, data, slots in (
+            ("tetromino_left_pad", FINGER_PADS[0], _FOUND | _NORMAL, PAD_SLOTS),
+            ("tetromino_right_pad", FINGER_PADS[1], _FOUND | _NORMAL, PAD_SLOTS),
+            ("tetromino_desk", "desk_top", _FOUND, 1),
+        ):
+            sensor = spec.add_sensor(
+                name=name,
+                type=mujoco.mjtSensor.mjSENS_CONTACT,
+                objtype=mujoco.mjtObj.mjOBJ_GEOM,
+                objname=geom,
+                reftype=mujoco.mjtObj.mjOBJ_BODY,
+                refname="tetromino",
+            )
+            sensor.intprm[:3] = (data, 0, slots)  # fields, no reduction (contacts in the list's order), slots
         add_target_marker(
             spec,
             "tetromino_target",
@@ -99,16 +116,53 @@ class TetrisEnv(AbbDeskEnv):
             rgba=(0.15, 0.7, 0.3, 0.55),
         )
 
+    @classmethod
+    def _batched_hooks(cls) -> type:
+        from stagegym.envs.abb.batched import TetrisBatchedHooks  # imports the vector env: only when batched
+
+        return TetrisBatchedHooks
+
     def _bind_task(self) -> None:
-        self._block = self.model.body("tetromino").id
+        m, d = self.model, self.data
+        self._block = m.body("tetromino").id
         self._block_geoms = self._body_geoms("tetromino")
-        self._block_qadr = self.model.joint("tetromino_free").qposadr[0]
-        self._block_dadr = self.model.joint("tetromino_free").dofadr[0]
-        self._target_mocap = self.model.body("tetromino_target").mocapid[0]
-        self._placed = False
-        d, v = self.data, self._block_dadr
-        self._target_sc = np.zeros(2)  # sin, cos of the target yaw, refreshed for every observation
-        self._obs_views = (d.xpos[self._block], d.xquat[self._block], d.qvel[v : v + 3], d.mocap_pos[self._target_mocap], self._target_sc)
+        self._block_qadr = m.joint("tetromino_free").qposadr[0]
+        self._block_dadr = m.joint("tetromino_free").dofadr[0]
+        self._target_mocap = m.body("tetromino_target").mocapid[0]
+        ids = np.zeros(8, dtype=np.int64)
+        ids[K.T_BLOCK], ids[K.T_BLOCK_DOF], ids[K.T_TARGET], ids[K.T_TCP] = self._block, self._block_dadr, self._target_mocap, self.arm.h.tcp
+        ids[K.T_LEFT], ids[K.T_RIGHT], ids[K.T_DESK] = (m.sensor(n).adr[0] for n in ("tetromino_left_pad", "tetromino_right_pad", "tetromino_desk"))
+        ids[K.T_SLOTS] = PAD_SLOTS
+        consts = {"LIFT": LIFT, "MOVE_TOL": MOVE_TOL, "POS_TOL": POS_TOL, "YAW_TOL": YAW_TOL, "HALF": HALF}
+        self._tetris_ids, self._tetris_consts = ids, np.array([*(consts[c] for c in K.T_CONSTS), *STEM])
+        #: one-row views of the data the stage kernels read (``stagegym.envs.abb.kernels.tetris_predicate``)
+        self._stage_rows = tuple(
+            getattr(d, f)[None] for f in ("qvel", "xpos", "xquat", "xmat", "mocap_pos", "mocap_quat", "site_xpos", "site_xmat", "sensordata")
+        )
+        self._held_args = (d.site_xmat[None], d.sensordata[None], ids)
+        self._task_out_rows, self._row0 = self._task_out[None], np.zeros(1, dtype=np.int64)
+        self.use_task_row(np.zeros((1, 1)))
+
+    def use_task_row(self, row: np.ndarray) -> None:
+        """Keep the episode's state (the set-down latch, ``kernels.T_PLACED``) in ``row``, a (1, 1) array (the
+        batched vector env passes a row of its own array; the value moves along)."""
+        old = self.__dict__.get("_task_row")
+        if old is not None:
+            row[:] = old
+        self._task_row = row
+        d = self.data
+        self._stage_args = (*self._stage_rows, row, self._tetris_ids, self._tetris_consts)
+        self._latch_args = (d.xpos[None], d.site_xmat[None], d.sensordata[None], row, self._tetris_ids, self._tetris_consts)
+        self._task_obs_args = (d.qvel[None], d.xpos[None], d.xquat[None], d.mocap_pos[None], d.mocap_quat[None], self._tetris_ids)
+
+    @property
+    def _placed(self) -> bool:
+        """Whether the block was set down while held (the latch of ``put_down``)."""
+        return bool(self._task_row[0, K.T_PLACED] > 0.5)
+
+    @_placed.setter
+    def _placed(self, placed: bool) -> None:
+        self._task_row[0, K.T_PLACED] = 1.0 if placed else 0.0
 
     def _reset_task(self, rng: np.random.Generator) -> None:
         side = rng.choice([-1.0, 1.0])
@@ -139,23 +193,14 @@ class TetrisEnv(AbbDeskEnv):
         return np.array(self._point_on(self._block, _STEM))
 
     def _task_obs(self) -> np.ndarray:
-        yaw = self.target_yaw()
-        d = self._block_dadr
-        return np.concatenate(
-            [
-                self.data.xpos[self._block],
-                self.data.xquat[self._block],
-                self.data.qvel[d : d + 3],
-                self.target_pos(),
-                [np.sin(yaw), np.cos(yaw)],
-            ]
-        )
+        out = np.empty(self.task_obs_dim)
+        self._task_obs_into(out)
+        return out
 
     def _task_obs_into(self, out: np.ndarray) -> None:
-        yaw = self.target_yaw()
-        sc = self._target_sc
-        sc[0], sc[1] = math.sin(yaw), math.cos(yaw)
-        np.concatenate(self._obs_views, out=out)  # block position, orientation, velocity, target (views bound once)
+        # block position, orientation, velocity, target, target yaw: the batched vector env's kernel, on one-row views
+        rows = self._task_out_rows if out is self._task_out else out[None]
+        K.tetris_task_obs(self._row0, rows, *self._task_obs_args)
 
     def _task_extra_state(self) -> np.ndarray:
         return np.array([float(self._placed)])
@@ -164,53 +209,25 @@ class TetrisEnv(AbbDeskEnv):
         self._placed = bool(extra[0] > 0.5)
 
     # ---------------------------------------------------------------- stages
-    def _lift(self) -> float:
-        return float(self.data.xpos[self._block][2] - HALF)
-
-    def _xy_err(self) -> float:
-        bx, by, _ = self.data.xpos[self._block].tolist()
-        tx, ty, _ = self.data.mocap_pos[self._target_mocap].tolist()
-        return math.hypot(bx - tx, by - ty)
+    # These run every step: compiled kernels on one-row views of the data, the very code the batched vector env
+    # runs on the rows of its batch (stagegym.envs.abb.kernels.tetris_track), so both track stages bit for bit.
+    # The grasp and touch checks read the model's contact sensors of the block (see _add_props).
+    def _pinch(self, geoms: np.ndarray) -> bool:
+        if geoms is self._block_geoms:
+            return K.tetris_held(0, *self._held_args)
+        return super()._pinch(geoms)
 
     def _after_physics(self) -> None:
-        if self.stage >= 3:
-            self._placed = self._set_down_latch(self._placed, self._block_geoms, np.array([self._desk_id]), self._lift())
+        K.tetris_after_physics(self._stage, 0, *self._latch_args)
 
     def _stage_predicate(self, stage: int) -> bool:
-        held = self._grasped(self._block_geoms)
-        if stage == 0:
-            return held
-        if stage == 1:
-            return held and self._lift() >= LIFT
-        if stage == 2:
-            return (
-                held
-                and self._lift() >= 0.02
-                and self._xy_err() <= MOVE_TOL
-                and _yaw_error(self.block_yaw(), self.target_yaw()) <= YAW_TOL
-            )
-        # put down
-        d = self._block_dadr
-        upright = float(self.data.xmat[self._block][8]) > 0.995  # entry (2, 2) of the row-major rotation
-        return (
-            self._placed
-            and not self._touching(self._pad_ids, self._block_geoms)
-            and upright
-            and abs(self._lift()) < 0.004
-            and math.hypot(*self.data.qvel[d : d + 3].tolist()) < 0.02
-            and self._xy_err() <= POS_TOL
-            and _yaw_error(self.block_yaw(), self.target_yaw()) <= YAW_TOL
-        )
+        return K.tetris_predicate(stage, 0, *self._stage_args)
 
     def _stage_progress(self, stage: int) -> float:
-        if stage == 0:
-            return 1.0 - math.tanh(10.0 * math.dist(self._tcp(), self._point_on(self._block, _STEM)))
-        held = self._grasped(self._block_geoms)
-        if stage == 1:
-            return float(held) * min(self._lift() / LIFT, 1.0)
-        if stage == 2:
-            return float(held) * (1.0 - math.tanh(8.0 * self._xy_err()))
-        return 1.0 - math.tanh(10.0 * (self._xy_err() + abs(self._lift())))
+        return K.tetris_progress(stage, 0, *self._stage_args)
+
+    def _compute_potential(self) -> float:
+        return K.tetris_potential(self._stage, self._num_stages, 0, *self._stage_args)
 
     class Expert(ScriptedExpert):
         """Scripted Tetris expert.
