@@ -146,39 +146,65 @@ def test_jaw_target_term_tells_a_pinch_from_an_empty_hand():
     assert obs[14] < 2e-3 and abs(obs[jaw]) < 1e-4  # closed, and nothing held
 
 
-def test_tetris_contact_sensors_hold_what_the_contact_list_holds():
-    """Tetris checks its grasp (both pads pressing along the closing axis) and its touches (pads, desk) on three
-    contact sensors of the block, which the batched vector env can read for all its envs at once. At every step of
-    experts, their mistake modes, a noisy expert and random actions the sensors answer as MuJoCo's contact list
-    does, and no pad sensor runs out of contact slots (so none is missed)."""
+def _sensor_checks(env):
+    """Each grasp and touch check of a Tetris or Kit Assembly env, (by its contact sensors, by the contact list),
+    and the largest number of contacts a pad sensor found."""
     from stagegym.envs.abb import kernels as K
     from stagegym.envs.abb.base import AbbDeskEnv
-    from stagegym.envs.abb.tetris import PAD_SLOTS, TetrisEnv
 
-    env = TetrisEnv()
-    ids, sd = env._tetris_ids, env.data.sensordata
-    left, right, on_desk = ids[K.T_LEFT], ids[K.T_RIGHT], ids[K.T_DESK]
-    desk = np.array([env._desk_id])
-    counts = {"held": 0, "pads": 0, "desk": 0, "steps": 0}
+    sd = env.data.sensordata
+    if hasattr(env, "_tetris_ids"):
+        ids = env._tetris_ids
+        objects = [(env._block_geoms, ids[K.T_LEFT], ids[K.T_RIGHT])]
+        floors = [(np.array([env._desk_id]), env._block_geoms, ids[K.T_DESK])]
+    else:
+        ids = env._kit_ids
+        objects = [(env._tray_geoms, ids[K.K_LEFT_TRAY], ids[K.K_RIGHT_TRAY]), (env._nut_geoms, ids[K.K_LEFT_NUT], ids[K.K_RIGHT_NUT])]
+        floors = [(env._floor_geom, env._nut_geoms, ids[K.K_FLOOR_NUT])]
+    checks = {}
+    for n, (geoms, left, right) in enumerate(objects):
+        checks[f"held {n}"] = (env._pinch(geoms), AbbDeskEnv._pinch(env, geoms))  # the base class reads the contact list
+        checks[f"pads {n}"] = (bool(sd[left] > 0 or sd[right] > 0), env._touching(env._pad_ids, geoms))
+    for n, (support, geoms, adr) in enumerate(floors):
+        checks[f"support {n}"] = (bool(sd[adr] > 0), env._touching(support, geoms))
+    return checks, max(int(sd[adr]) for _, left, right in objects for adr in (left, right))
+
+
+@pytest.mark.parametrize(
+    ("env_id", "modes"),
+    [
+        # the noisy expert of seed 4 also touches the block with one pad, without a grasp
+        ("stagegym/Tetris-v0", [(0, None, 0.0), (1, "slip", 0.0), (2, "drop", 0.0), (3, "random", 0.0), (4, None, 0.3)]),
+        ("stagegym/KitAssembly-v0", [(0, None, 0.0), (1, "let_go", 0.0), (2, "drop", 0.0), (3, "random", 0.0), (4, None, 0.3)]),
+    ],
+)
+def test_contact_sensors_hold_what_the_contact_list_holds(env_id, modes):
+    """Tetris and Kit Assembly check their grasps (both pads pressing along the closing axis) and touches (pads,
+    the desk or the tray floor) on contact sensors, which the batched vector env can read for all its envs at once.
+    At every step of experts, their mistake modes, a noisy expert and random actions the sensors answer as MuJoCo's
+    contact list does, and no pad sensor runs out of contact slots (so none is missed)."""
+    from stagegym.envs.abb.base import PAD_SLOTS
+
+    env = gym.make(env_id).unwrapped
+    counts: dict[str, int] = {}
+    steps = 0
     rng = np.random.default_rng(0)
-    # the noisy expert of seed 4 also touches the block with one pad, without a grasp
-    for seed, mode, noise in [(0, None, 0.0), (1, "slip", 0.0), (2, "drop", 0.0), (3, "random", 0.0), (4, None, 0.3)]:
+    for seed, mode, noise in modes:
         obs, _ = env.reset(seed=seed)
         expert = None if mode == "random" else env.expert(mistake=mode, noise=noise, seed=seed)
-        for _ in range(200):
+        for _ in range(300):
             action = rng.uniform(-1, 1, 5).astype(np.float32) if expert is None else expert.act(obs)
             obs, _, term, trunc, _ = env.step(action)
-            held = env._pinch(env._block_geoms)
-            assert held == AbbDeskEnv._pinch(env, env._block_geoms)  # the base class reads the contact list
-            pads = bool(sd[left] > 0 or sd[right] > 0)
-            assert pads == env._touching(env._pad_ids, env._block_geoms)
-            assert (sd[on_desk] > 0) == env._touching(desk, env._block_geoms)
-            assert max(sd[left], sd[right]) <= PAD_SLOTS
-            counts["held"] += held
-            counts["pads"] += pads
-            counts["desk"] += bool(sd[on_desk] > 0)
-            counts["steps"] += 1
+            checks, most = _sensor_checks(env)
+            for name, (by_sensor, by_list) in checks.items():
+                assert by_sensor == by_list, (name, seed, mode)
+                counts[name] = counts.get(name, 0) + by_sensor
+            assert most <= PAD_SLOTS
+            steps += 1
             if term or trunc:
                 break
-    # the episodes grasp, touch with one pad only and leave the desk: every answer was asked both ways
-    assert counts["held"] >= 60 and counts["pads"] > counts["held"] and counts["desk"] < counts["steps"]
+    # the episodes grasp each object, touch it with one pad only and leave the support: every answer asked both ways
+    held = [k for k in counts if k.startswith("held")]
+    assert all(counts[k] >= 30 for k in held), counts
+    assert all(counts[k.replace("held", "pads")] > counts[k] for k in held), counts
+    assert all(0 < counts[k] < steps for k in counts if k.startswith("support")), counts

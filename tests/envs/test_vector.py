@@ -408,10 +408,12 @@ def test_a_divergence_in_an_episodes_first_step_truncates_too():
         ref.close()
 
 
-@pytest.mark.parametrize(("env_id", "reading"), [("stagegym/PushBall-v0", "ball_pos"), ("stagegym/Tetris-v0", "block_pos")])
+@pytest.mark.parametrize(
+    ("env_id", "reading"), [("stagegym/PushBall-v0", "ball_pos"), ("stagegym/Tetris-v0", "block_pos"), ("stagegym/KitAssembly-v0", "nut_pos")]
+)
 def test_row_tracked_tasks_step_on_the_rows_and_bring_the_envs_up_to_date_when_read(env_id, reading):
-    """Push a Ball's and Tetris's hooks track the stages of all their envs on the batch's rows: a step copies no
-    env's MjData back out, and reading the envs (``envs``, ``call``, ``render``) first copies the ones behind."""
+    """The ABB tasks' hooks track the stages of all their envs on the batch's rows: a step copies no env's MjData
+    back out, and reading the envs (``envs``, ``call``, ``render``) first copies the ones behind."""
     batched, ref = make_pair(env_id, 3)
     venv = batched.unwrapped
     try:
@@ -438,19 +440,11 @@ def test_row_tracked_tasks_step_on_the_rows_and_bring_the_envs_up_to_date_when_r
         ref.close()
 
 
-def test_kit_assembly_is_tracked_per_env():
-    """Kit Assembly's grasp checks read MuJoCo's contact list: its envs are copied out and tracked one by one."""
-    venv = gym.make_vec("stagegym/KitAssembly-v0", num_envs=4, vectorization_mode="vector_entry_point")
-    try:
-        assert not venv.unwrapped._row_tracking
-    finally:
-        venv.close()
-
-
 def test_subclass_overriding_a_tracked_hook_is_tracked_per_env():
-    """A Push a Ball or Tetris subclass with its own stage check (or, for Tetris, its own grasp check) is not
+    """An ABB task's subclass with its own stage check (or, for the tasks that grasp, its own grasp check) is not
     row-tracked: its own code runs on copied envs."""
-    from stagegym.envs.abb.batched import PushBatchedHooks, TetrisBatchedHooks
+    from stagegym.envs.abb.batched import KitBatchedHooks, PushBatchedHooks, TetrisBatchedHooks
+    from stagegym.envs.abb.kit_assembly import KitAssemblyEnv
     from stagegym.envs.abb.tetris import TetrisEnv
 
     class Stricter(PushBallEnv):
@@ -463,8 +457,14 @@ def test_subclass_overriding_a_tracked_hook_is_tracked_per_env():
 
     assert PushBatchedHooks([PushBallEnv() for _ in range(2)]).tracks
     assert not PushBatchedHooks([Stricter() for _ in range(2)]).tracks
+    class LaterLatch(KitAssemblyEnv):
+        def _after_physics(self) -> None:
+            pass
+
     assert TetrisBatchedHooks([TetrisEnv() for _ in range(2)]).tracks
     assert not TetrisBatchedHooks([NoGrasp() for _ in range(2)]).tracks
+    assert KitBatchedHooks([KitAssemblyEnv() for _ in range(2)]).tracks
+    assert not KitBatchedHooks([LaterLatch() for _ in range(2)]).tracks
 
 
 def os_threads() -> int:

@@ -51,6 +51,29 @@ def wrap_angle(a: float, period: float = 2 * np.pi) -> float:
     return float((a + period / 2) % period - period / 2)
 
 
+#: contacts each pad's contact sensor holds (with their normals). A pad touches at most a few boxes of an object,
+#: and MuJoCo's box-box collider makes at most 8 contacts a pair; the most seen on one pad was 8 (Tetris, 10,150 steps
+#: of experts, mistake modes, noisy experts and random actions) and 6 (Kit Assembly, 10,373 steps)
+PAD_SLOTS = 16
+_FOUND, _NORMAL = 1 << int(mujoco.mjtConDataField.mjCONDATA_FOUND), 1 << int(mujoco.mjtConDataField.mjCONDATA_NORMAL)
+
+
+def add_contact_sensor(spec: mujoco.MjSpec, name: str, geom: str, body: str, *, normals: bool) -> None:
+    """A contact sensor of ``geom`` against every geom of ``body``: the number of such contacts, and with
+    ``normals`` the normal of each of the first :data:`PAD_SLOTS` (in the contact list's order; ``sensordata`` at
+    the sensor's address holds ``found, nx, ny, nz`` per slot). The stage checks that read it (compiled kernels)
+    run on the rows of a ``mujoco.batch`` too, which binds ``sensordata`` for all its envs but not the contact list."""
+    sensor = spec.add_sensor(
+        name=name,
+        type=mujoco.mjtSensor.mjSENS_CONTACT,
+        objtype=mujoco.mjtObj.mjOBJ_GEOM,
+        objname=geom,
+        reftype=mujoco.mjtObj.mjOBJ_BODY,
+        refname=body,
+    )
+    sensor.intprm[:3] = (_FOUND | _NORMAL, 0, PAD_SLOTS) if normals else (_FOUND, 0, 1)  # fields, no reduction, slots
+
+
 def add_target_marker(spec: mujoco.MjSpec, name: str, boxes: list[tuple[tuple[float, ...], tuple[float, ...]]], rgba) -> None:
     """A mocap body of flat, non-colliding boxes drawn on the desk (a target outline or spot).
 

@@ -5,12 +5,12 @@ on the shard's ``mujoco.batch`` rows instead of one env's ``MjData``: the contro
 the shard's physics rows (no per-env state copy), and each env's controller memory lives in a row of one
 array here (``ArmController.use_state_row``). The same machine code runs for one env and for a batch, so a
 batched env's step equals a single env's bit for bit; ``tests/envs/test_vector.py`` checks it over episodes
-and resets. What stays per env: the task's own observation terms and stage checks, except for Push a Ball
-(:class:`PushBatchedHooks`) and Tetris (:class:`TetrisBatchedHooks`), whose stage tracking and task terms are
-compiled kernels over the rows too (:class:`RowTrackedHooks`), so their batched step copies no env's ``MjData``
-back out. Tetris reads its grasp and touch checks from contact sensors of the model, which a batch binds as
-``sensordata``. Kit Assembly checks grasps of two objects on MuJoCo's contact list, which ``mujoco.batch`` does
-not bind as an array: its envs are copied out after each step.
+and resets. The stage tracking and the task's observation terms are compiled kernels over the rows too
+(:class:`RowTrackedHooks`: :class:`PushBatchedHooks`, :class:`TetrisBatchedHooks`, :class:`KitBatchedHooks`), so
+a batched step copies no env's ``MjData`` back out. Tetris and Kit Assembly read their grasp and touch checks from
+contact sensors of the model (:class:`SensorTrackedHooks`), which a batch binds as ``sensordata``; MuJoCo's contact
+list, which ``mujoco.batch`` does not bind as an array, is not read. A subclass of a task's env that overrides a
+hook the kernels replace is tracked per env (its ``MjData`` copied out after each step).
 """
 
 from __future__ import annotations
@@ -20,12 +20,13 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from stagegym.envs.abb.kernels import arm_apply, arm_obs, push_task_obs, push_track, tetris_task_obs, tetris_track
+from stagegym.envs.abb.kernels import arm_apply, arm_obs, kit_task_obs, kit_track, push_task_obs, push_track, tetris_task_obs, tetris_track
 from stagegym.envs.guards import DIVERGENCE_WARNINGS
 from stagegym.envs.vector import BatchedHooks
 
 if TYPE_CHECKING:
     from stagegym.envs.abb.base import AbbDeskEnv
+    from stagegym.envs.abb.kit_assembly import KitAssemblyEnv
     from stagegym.envs.abb.push_ball import PushBallEnv
     from stagegym.envs.abb.tetris import TetrisEnv
     from stagegym.sim.batched import PhysicsShard
@@ -166,22 +167,18 @@ class PushBatchedHooks(RowTrackedHooks):
         )  # fmt: skip
 
 
-class TetrisBatchedHooks(RowTrackedHooks):
-    """Tetris's hooks: the arm's, plus the stage tracking (with the set-down latch and the grasp checks on the
-    model's contact sensors) and the task's observation terms on the batch's rows (``kernels.tetris_track``)."""
+class SensorTrackedHooks(RowTrackedHooks):
+    """The hooks of a task whose grasp and touch checks read the model's contact sensors (``sensordata`` rows):
+    Tetris and Kit Assembly. ``kernel`` is the task's tracking kernel, ``ids``/``consts`` its env's arrays."""
 
-    task_width = 1  # the set-down latch (kernels.T_PLACED)
+    task_width = 1  # the set-down latch
     _TRACKED_HOOKS = (*RowTrackedHooks._TRACKED_HOOKS, "_pinch", "_grasped")
+    #: the task's tracking kernel (``kernels.tetris_track`` or ``kernels.kit_track``)
+    kernel: staticmethod
 
-    @staticmethod
-    def family() -> type:
-        from stagegym.envs.abb.tetris import TetrisEnv
-
-        return TetrisEnv
-
-    def __init__(self, envs: list[TetrisEnv]) -> None:
+    def __init__(self, envs: list[AbbDeskEnv], ids: np.ndarray, consts: np.ndarray) -> None:
         super().__init__(envs)
-        self._tetris_ids, self._tetris_consts = envs[0]._tetris_ids, envs[0]._tetris_consts
+        self._ids, self._consts = ids, consts
 
     def bind(self, shard: PhysicsShard) -> None:
         super().bind(shard)
@@ -192,15 +189,51 @@ class TetrisBatchedHooks(RowTrackedHooks):
         super().close()
         self._xquat = self._xmat = self._mocap_quat = self._sensordata = None
 
+    def track_rows(self, rows, stage, seen, completed, unstable, potential) -> None:
+        qpos, _, site_xpos, site_xmat, _, _ = self._rows
+        type(self).kernel(
+            rows, stage, seen, self._num_stages, self._warning, DIVERGENCE_WARNINGS, qpos, self._qvel, self._xpos, self._xquat,
+            self._xmat, self._mocap, self._mocap_quat, site_xpos, site_xmat, self._sensordata, self._task, self._ids,
+            self._consts, completed, unstable, potential,
+        )  # fmt: skip
+
+
+class TetrisBatchedHooks(SensorTrackedHooks):
+    """Tetris's hooks: the arm's, plus the stage tracking (with the set-down latch) and the task's observation
+    terms on the batch's rows (``kernels.tetris_track``, ``kernels.tetris_task_obs``)."""
+
+    kernel = staticmethod(tetris_track)
+
+    @staticmethod
+    def family() -> type:
+        from stagegym.envs.abb.tetris import TetrisEnv
+
+        return TetrisEnv
+
+    def __init__(self, envs: list[TetrisEnv]) -> None:
+        super().__init__(envs, envs[0]._tetris_ids, envs[0]._tetris_consts)
+
     def task_obs(self, ids: np.ndarray, out: np.ndarray) -> None:
         """Block pose and velocity, target and its yaw (``TetrisEnv._task_obs``) from the rows."""
         rows = ids.astype(np.int64, copy=False)
-        tetris_task_obs(rows, out, self._qvel, self._xpos, self._xquat, self._mocap, self._mocap_quat, self._tetris_ids)
+        tetris_task_obs(rows, out, self._qvel, self._xpos, self._xquat, self._mocap, self._mocap_quat, self._ids)
 
-    def track_rows(self, rows, stage, seen, completed, unstable, potential) -> None:
-        qpos, _, site_xpos, site_xmat, _, _ = self._rows
-        tetris_track(
-            rows, stage, seen, self._num_stages, self._warning, DIVERGENCE_WARNINGS, qpos, self._qvel, self._xpos, self._xquat,
-            self._xmat, self._mocap, self._mocap_quat, site_xpos, site_xmat, self._sensordata, self._task, self._tetris_ids,
-            self._tetris_consts, completed, unstable, potential,
-        )  # fmt: skip
+
+class KitBatchedHooks(SensorTrackedHooks):
+    """Kit Assembly's hooks: the arm's, plus the stage tracking (with the nut's set-down latch) and the task's
+    observation terms on the batch's rows (``kernels.kit_track``, ``kernels.kit_task_obs``)."""
+
+    kernel = staticmethod(kit_track)
+
+    @staticmethod
+    def family() -> type:
+        from stagegym.envs.abb.kit_assembly import KitAssemblyEnv
+
+        return KitAssemblyEnv
+
+    def __init__(self, envs: list[KitAssemblyEnv]) -> None:
+        super().__init__(envs, envs[0]._kit_ids, envs[0]._kit_consts)
+
+    def task_obs(self, ids: np.ndarray, out: np.ndarray) -> None:
+        """Tray and nut poses, target and its yaw (``KitAssemblyEnv._task_obs``) from the rows."""
+        kit_task_obs(ids.astype(np.int64, copy=False), out, self._xpos, self._xquat, self._mocap, self._mocap_quat, self._ids)

@@ -403,13 +403,18 @@ def _pad_presses(i, adr, slots, sensordata, ax, ay, az) -> bool:
 
 
 @njit(cache=True)
-def tetris_held(i, site_xmat, sensordata, ids) -> bool:
-    """A two-sided pinch of the block: each pad presses on it along the closing axis (column 0 of the tool's
-    row-major rotation)."""
-    m = site_xmat[i, ids[T_TCP]]
+def pads_hold(i, site_xmat, sensordata, tcp, left, right, slots) -> bool:
+    """A two-sided pinch: each pad's contact sensor (at ``left``, ``right`` in ``sensordata``) holds a contact
+    pressing along the closing axis (column 0 of the tool's row-major rotation)."""
+    m = site_xmat[i, tcp]
     ax, ay, az = m[0], m[3], m[6]
-    slots = ids[T_SLOTS]
-    return _pad_presses(i, ids[T_LEFT], slots, sensordata, ax, ay, az) and _pad_presses(i, ids[T_RIGHT], slots, sensordata, ax, ay, az)
+    return _pad_presses(i, left, slots, sensordata, ax, ay, az) and _pad_presses(i, right, slots, sensordata, ax, ay, az)
+
+
+@njit(cache=True)
+def tetris_held(i, site_xmat, sensordata, ids) -> bool:
+    """Both pads pinch the block."""
+    return pads_hold(i, site_xmat, sensordata, ids[T_TCP], ids[T_LEFT], ids[T_RIGHT], ids[T_SLOTS])
 
 
 @njit(cache=True)
@@ -546,3 +551,170 @@ def tetris_track(
             stage[r] = k + 1
             completed[r] = k
         potential[r] = tetris_potential(stage[r], num_stages, i, *args)
+
+
+# --------------------------------------------------------------------------- Kit Assembly's stage terms
+# As Tetris's: the grasp and touch checks read five contact sensors (each pad against the tray and against the
+# nut, with the normals; the tray's floor against the nut), see ``KitAssemblyEnv``.
+#: slots of ``ids``: tray body, nut body, the nut's first dof, target mocap, tool site, the sensors' addresses
+#: (left / right pad on the tray, left / right pad on the nut, tray floor on the nut), contacts per pad sensor
+(K_TRAY, K_NUT, K_NUT_DOF, K_TARGET, K_TCP, K_LEFT_TRAY, K_RIGHT_TRAY, K_LEFT_NUT, K_RIGHT_NUT, K_FLOOR_NUT, K_SLOTS) = range(11)
+#: the thresholds and sizes of the stages (the docs of stagegym.envs.abb.kit_assembly), in the order of ``consts``,
+#: then the tab's centre and the slot in the tray frame (x, y, z each)
+K_CONSTS = ("POS_TOL", "YAW_TOL", "SLOT_TOL", "FLOOR_H", "NUT_HALF_H")
+#: the per-env episode state in ``task``: whether the nut was set down while held (the latch)
+K_PLACED = 0
+_KIT_ARGS = _TETRIS_ARGS
+
+
+@njit(cache=True)
+def _on_tray(i, xpos, xmat, ids, u, v, w) -> tuple[float, float, float]:
+    """World position of the point ``(u, v, w)`` of the tray frame."""
+    b = ids[K_TRAY]
+    x = xpos[i, b, 0] + xmat[i, b, 0] * u + xmat[i, b, 1] * v + xmat[i, b, 2] * w
+    y = xpos[i, b, 1] + xmat[i, b, 3] * u + xmat[i, b, 4] * v + xmat[i, b, 5] * w
+    z = xpos[i, b, 2] + xmat[i, b, 6] * u + xmat[i, b, 7] * v + xmat[i, b, 8] * w
+    return x, y, z
+
+
+@njit(cache=True)
+def kit_holds(i, site_xmat, sensordata, ids, nut) -> bool:
+    """Both pads pinch the nut (``nut``) or the tray."""
+    left, right = (ids[K_LEFT_NUT], ids[K_RIGHT_NUT]) if nut else (ids[K_LEFT_TRAY], ids[K_RIGHT_TRAY])
+    return pads_hold(i, site_xmat, sensordata, ids[K_TCP], left, right, ids[K_SLOTS])
+
+
+@njit(cache=True)
+def _tray_terms(i, xpos, xquat, mocap_pos, mocap_quat, ids, consts) -> tuple[float, bool]:
+    """The tray's distance to its outline in the desk plane, and whether it lies in place (within the position and
+    yaw tolerances, on the desk)."""
+    b, t = ids[K_TRAY], ids[K_TARGET]
+    xy = math.hypot(xpos[i, b, 0] - mocap_pos[i, t, 0], xpos[i, b, 1] - mocap_pos[i, t, 1])
+    yaw = abs(_wrapped(_quat_yaw(xquat[i, b]) - _quat_yaw(mocap_quat[i, t])))
+    return xy, xy <= consts[0] and yaw <= consts[1] and xpos[i, b, 2] < 0.004
+
+
+@njit(cache=True)
+def _slot_err(i, xpos, xmat, ids, consts) -> float:
+    sx, sy, _ = _on_tray(i, xpos, xmat, ids, consts[8], consts[9], consts[10])
+    n = ids[K_NUT]
+    return math.hypot(xpos[i, n, 0] - sx, xpos[i, n, 1] - sy)
+
+
+@njit(f"boolean({_KIT_ARGS})", cache=True)
+def kit_predicate(k, i, qvel, xpos, xquat, xmat, mocap_pos, mocap_quat, site_xpos, site_xmat, sensordata, task, ids, consts) -> bool:
+    """Whether stage ``k`` of Kit Assembly holds in env row ``i``."""
+    if k == 0:
+        return kit_holds(i, site_xmat, sensordata, ids, False)
+    if k == 3:
+        return kit_holds(i, site_xmat, sensordata, ids, True) and xpos[i, ids[K_NUT], 2] - consts[4] >= 0.03
+    _, in_place = _tray_terms(i, xpos, xquat, mocap_pos, mocap_quat, ids, consts)
+    if k == 1:
+        return kit_holds(i, site_xmat, sensordata, ids, False) and in_place
+    n, c = ids[K_NUT], ids[K_TCP]
+    if k == 2:  # the tray let go in place, the tool over the nut
+        touched = sensordata[i, ids[K_LEFT_TRAY]] > 0 or sensordata[i, ids[K_RIGHT_TRAY]] > 0
+        dz = site_xpos[i, c, 2] - (xpos[i, n, 2] + consts[4])
+        above = math.hypot(site_xpos[i, c, 0] - xpos[i, n, 0], site_xpos[i, c, 1] - xpos[i, n, 1]) <= 0.015 and 0.01 <= dz <= 0.08
+        return not touched and in_place and above
+    # place the nut: released, on the tray floor, upright, at rest, on the slot, set down while held; tray in place
+    v = ids[K_NUT_DOF]
+    speed = math.sqrt(qvel[i, v] * qvel[i, v] + qvel[i, v + 1] * qvel[i, v + 1] + qvel[i, v + 2] * qvel[i, v + 2])
+    touched = sensordata[i, ids[K_LEFT_NUT]] > 0 or sensordata[i, ids[K_RIGHT_NUT]] > 0
+    return (
+        task[i, K_PLACED] > 0.5
+        and not touched
+        and sensordata[i, ids[K_FLOOR_NUT]] > 0
+        and abs(xmat[i, n, 8]) > 0.98
+        and speed < 0.02
+        and _slot_err(i, xpos, xmat, ids, consts) <= consts[2]
+        and in_place
+    )
+
+
+@njit(f"float64({_KIT_ARGS})", cache=True)
+def kit_progress(k, i, qvel, xpos, xquat, xmat, mocap_pos, mocap_quat, site_xpos, site_xmat, sensordata, task, ids, consts) -> float:
+    """The shaping term in [0, 1) of stage ``k`` in env row ``i``: tool to the tab, tray to its outline, tool to
+    4 cm above the nut, nut lift, nut to the slot."""
+    n, c = ids[K_NUT], ids[K_TCP]
+    if k == 0:
+        hx, hy, hz = _on_tray(i, xpos, xmat, ids, consts[5], consts[6], consts[7])
+        dx, dy, dz = site_xpos[i, c, 0] - hx, site_xpos[i, c, 1] - hy, site_xpos[i, c, 2] - hz
+        return 1.0 - math.tanh(10.0 * math.sqrt(dx * dx + dy * dy + dz * dz))
+    if k == 1:
+        held = 1.0 if kit_holds(i, site_xmat, sensordata, ids, False) else 0.0
+        xy, _ = _tray_terms(i, xpos, xquat, mocap_pos, mocap_quat, ids, consts)
+        return held * (1.0 - math.tanh(8.0 * xy))
+    if k == 2:
+        dx, dy, dz = site_xpos[i, c, 0] - xpos[i, n, 0], site_xpos[i, c, 1] - xpos[i, n, 1], site_xpos[i, c, 2] - (xpos[i, n, 2] + 0.04)
+        return 1.0 - math.tanh(8.0 * math.sqrt(dx * dx + dy * dy + dz * dz))
+    lift = xpos[i, n, 2] - consts[4]
+    if k == 3:
+        held = 1.0 if kit_holds(i, site_xmat, sensordata, ids, True) else 0.0
+        return held * min(lift / 0.03, 1.0)
+    return 1.0 - math.tanh(10.0 * (_slot_err(i, xpos, xmat, ids, consts) + max(lift - consts[3], 0.0)))
+
+
+@njit(f"float64(int64, {_KIT_ARGS})", cache=True)
+def kit_potential(k, num_stages, i, qvel, xpos, xquat, xmat, mocap_pos, mocap_quat, site_xpos, site_xmat, sensordata, task, ids, consts) -> float:
+    """``StageEnv``'s potential of env row ``i`` at stage ``k`` (see :func:`push_potential`)."""
+    if k >= num_stages:
+        return 1.0
+    p = kit_progress(k, i, qvel, xpos, xquat, xmat, mocap_pos, mocap_quat, site_xpos, site_xmat, sensordata, task, ids, consts)
+    return (k + min(max(p, 0.0), 0.999)) / num_stages
+
+
+@njit(f"void(int64, int64, {_R3}, {_R3}, {_R2}, {_F2}, {_I1}, Array(float64, 1, 'A', readonly=True))", cache=True)
+def kit_after_physics(k, i, xpos, site_xmat, sensordata, task, ids, consts) -> None:
+    """The set-down latch of env row ``i`` while it works on ``place_nut`` (``k`` = 4): held by both pads, the nut
+    touching the tray floor sets it, carried more than 1 cm above the floor clears it (see :func:`tetris_after_physics`)."""
+    if k < 4 or not kit_holds(i, site_xmat, sensordata, ids, True):
+        return
+    if sensordata[i, ids[K_FLOOR_NUT]] > 0:
+        task[i, K_PLACED] = 1.0
+    elif xpos[i, ids[K_NUT], 2] - xpos[i, ids[K_TRAY], 2] - consts[3] - consts[4] > 0.01:
+        task[i, K_PLACED] = 0.0
+
+
+@njit(f"void({_I1}, {_F2}, {_R3}, {_R3}, {_R3}, {_R3}, {_I1})", cache=True)
+def kit_task_obs(rows, out, xpos, xquat, mocap_pos, mocap_quat, ids) -> None:
+    """Kit Assembly's 19 task terms of each env ``rows[r]`` into ``out[r]``: tray position and quaternion, nut
+    position and quaternion, target position, the target's yaw as sin and cos."""
+    b, n, t = ids[K_TRAY], ids[K_NUT], ids[K_TARGET]
+    for r in range(rows.shape[0]):
+        i = rows[r]
+        o = out[r]
+        for k in range(3):
+            o[k] = xpos[i, b, k]
+            o[7 + k] = xpos[i, n, k]
+            o[14 + k] = mocap_pos[i, t, k]
+        for k in range(4):
+            o[3 + k] = xquat[i, b, k]
+            o[10 + k] = xquat[i, n, k]
+        yaw = _quat_yaw(mocap_quat[i, t])
+        o[17], o[18] = math.sin(yaw), math.cos(yaw)
+
+
+@njit(
+    f"void({_I1}, int64[:], int64[:], int64, Array(int32, 3, 'A', readonly=True), int64[:], {_R2}, {_R2}, {_R3}, {_R3}, {_R3}, "
+    f"{_R3}, {_R3}, {_R3}, {_R3}, {_R2}, {_F2}, {_I1}, Array(float64, 1, 'A', readonly=True), int64[:], boolean[:], float64[:])",
+    cache=True,
+)
+def kit_track(
+    rows, stage, seen, num_stages, warning, kinds, qpos, qvel, xpos, xquat, xmat, mocap_pos, mocap_quat, site_xpos, site_xmat,
+    sensordata, task, ids, consts, completed, unstable, potential,
+):  # fmt: skip
+    """One control step's stage tracking of the Kit Assembly envs ``rows`` (see :func:`tetris_track`)."""
+    for r in range(rows.shape[0]):
+        i = rows[r]
+        unstable[r] = _row_diverged(i, r, seen, warning, kinds, qpos, qvel, mocap_pos)
+        completed[r] = -1
+        if unstable[r]:
+            continue
+        k = stage[r]
+        kit_after_physics(k, i, xpos, site_xmat, sensordata, task, ids, consts)
+        args = (qvel, xpos, xquat, xmat, mocap_pos, mocap_quat, site_xpos, site_xmat, sensordata, task, ids, consts)
+        if k < num_stages and kit_predicate(k, i, *args):
+            stage[r] = k + 1
+            completed[r] = k
+        potential[r] = kit_potential(stage[r], num_stages, i, *args)

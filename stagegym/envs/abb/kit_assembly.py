@@ -2,15 +2,16 @@
 
 from __future__ import annotations
 
-import math
-
 import mujoco
 import numpy as np
 
+from stagegym.envs.abb import kernels as K
 from stagegym.envs.abb.base import (
+    PAD_SLOTS,
     PROP_CONAFFINITY,
     PROP_CONTYPE,
     AbbDeskEnv,
+    add_contact_sensor,
     desk_task,
     add_target_marker,
     quat_yaw,
@@ -18,6 +19,7 @@ from stagegym.envs.abb.base import (
     yaw_quat,
 )
 from stagegym.envs.abb.expert import CLOSED, OPEN, Phase, ScriptedExpert
+from stagegym.envs.abb.robot import FINGER_PADS
 from stagegym.spec import Stage
 
 # Tray: floor 12 x 10 cm, 2 cm walls, a 2.4 cm tab standing on the wall nearest the robot.
@@ -33,8 +35,6 @@ NUT_GRASP_Z = NUT_HALF_H + 0.008  # jaw tips 2 mm above the nut's bottom
 POS_TOL, YAW_TOL = 0.02, 0.15
 SLOT_TOL = 0.025
 _SLOT3 = np.array([SLOT[0], SLOT[1], 0.0])
-_SLOT_LOCAL = tuple(_SLOT3.tolist())
-_HANDLE_LOCAL = tuple(HANDLE.tolist())
 
 
 class KitAssemblyEnv(AbbDeskEnv):
@@ -125,6 +125,11 @@ class KitAssemblyEnv(AbbDeskEnv):
             contype=PROP_CONTYPE,
             conaffinity=PROP_CONAFFINITY,
         )
+        # the grasp and touch checks read these (kernels.kit_predicate), not the contact list (see add_contact_sensor)
+        for body in ("kit", "nut"):
+            add_contact_sensor(spec, f"{body}_left_pad", FINGER_PADS[0], body, normals=True)
+            add_contact_sensor(spec, f"{body}_right_pad", FINGER_PADS[1], body, normals=True)
+        add_contact_sensor(spec, "nut_kit_floor", "kit_floor", "nut", normals=False)
         t = 0.002
         add_target_marker(
             spec,
@@ -138,20 +143,58 @@ class KitAssemblyEnv(AbbDeskEnv):
             rgba=(0.15, 0.7, 0.3, 0.7),
         )
 
+    @classmethod
+    def _batched_hooks(cls) -> type:
+        from stagegym.envs.abb.batched import KitBatchedHooks  # imports the vector env: only when batched
+
+        return KitBatchedHooks
+
     def _bind_task(self) -> None:
-        self._tray = self.model.body("kit").id
+        m, d = self.model, self.data
+        self._tray = m.body("kit").id
         self._tray_geoms = self._body_geoms("kit")
-        self._floor_geom = np.array([self.model.geom("kit_floor").id])
-        self._nut = self.model.body("nut").id
+        self._floor_geom = np.array([m.geom("kit_floor").id])
+        self._nut = m.body("nut").id
         self._nut_geoms = self._body_geoms("nut")
-        self._tray_qadr = self.model.joint("kit_free").qposadr[0]
-        self._nut_qadr = self.model.joint("nut_free").qposadr[0]
-        self._nut_dadr = self.model.joint("nut_free").dofadr[0]
-        self._target_mocap = self.model.body("kit_target").mocapid[0]
-        self._placed = False
+        self._tray_qadr = m.joint("kit_free").qposadr[0]
+        self._nut_qadr = m.joint("nut_free").qposadr[0]
+        self._nut_dadr = m.joint("nut_free").dofadr[0]
+        self._target_mocap = m.body("kit_target").mocapid[0]
+        ids = np.zeros(11, dtype=np.int64)
+        ids[K.K_TRAY], ids[K.K_NUT], ids[K.K_NUT_DOF] = self._tray, self._nut, self._nut_dadr
+        ids[K.K_TARGET], ids[K.K_TCP], ids[K.K_SLOTS] = self._target_mocap, self.arm.h.tcp, PAD_SLOTS
+        sensors = ("kit_left_pad", "kit_right_pad", "nut_left_pad", "nut_right_pad", "nut_kit_floor")
+        ids[K.K_LEFT_TRAY : K.K_FLOOR_NUT + 1] = [m.sensor(n).adr[0] for n in sensors]
+        consts = {"POS_TOL": POS_TOL, "YAW_TOL": YAW_TOL, "SLOT_TOL": SLOT_TOL, "FLOOR_H": FLOOR_H, "NUT_HALF_H": NUT_HALF_H}
+        self._kit_ids, self._kit_consts = ids, np.array([*(consts[c] for c in K.K_CONSTS), *HANDLE, *_SLOT3])
+        #: one-row views of the data the stage kernels read (``stagegym.envs.abb.kernels.kit_predicate``)
+        self._stage_rows = tuple(
+            getattr(d, f)[None] for f in ("qvel", "xpos", "xquat", "xmat", "mocap_pos", "mocap_quat", "site_xpos", "site_xmat", "sensordata")
+        )
+        self._task_obs_args = (d.xpos[None], d.xquat[None], d.mocap_pos[None], d.mocap_quat[None], ids)
+        self._task_out_rows, self._row0 = self._task_out[None], np.zeros(1, dtype=np.int64)
+        self._pinch_objects = {id(self._tray_geoms): False, id(self._nut_geoms): True}  # _pinch: which object
+        self.use_task_row(np.zeros((1, 1)))
+
+    def use_task_row(self, row: np.ndarray) -> None:
+        """Keep the episode's state (the set-down latch, ``kernels.K_PLACED``) in ``row``, a (1, 1) array (the
+        batched vector env passes a row of its own array; the value moves along)."""
+        old = self.__dict__.get("_task_row")
+        if old is not None:
+            row[:] = old
+        self._task_row = row
         d = self.data
-        self._target_sc = np.zeros(2)  # sin, cos of the target yaw, refreshed for every observation
-        self._obs_views = (d.xpos[self._tray], d.xquat[self._tray], d.xpos[self._nut], d.xquat[self._nut], d.mocap_pos[self._target_mocap], self._target_sc)
+        self._stage_args = (*self._stage_rows, row, self._kit_ids, self._kit_consts)
+        self._latch_args = (d.xpos[None], d.site_xmat[None], d.sensordata[None], row, self._kit_ids, self._kit_consts)
+
+    @property
+    def _placed(self) -> bool:
+        """Whether the nut was set down while held (the latch of ``place_nut``)."""
+        return bool(self._task_row[0, K.K_PLACED] > 0.5)
+
+    @_placed.setter
+    def _placed(self, placed: bool) -> None:
+        self._task_row[0, K.K_PLACED] = 1.0 if placed else 0.0
 
     def _reset_task(self, rng: np.random.Generator) -> None:
         side = rng.choice([-1.0, 1.0])
@@ -189,23 +232,14 @@ class KitAssemblyEnv(AbbDeskEnv):
         return np.array(self._point_on(self._tray, tuple(np.asarray(local, dtype=np.float64).tolist())))
 
     def _task_obs(self) -> np.ndarray:
-        yaw = self.target_yaw()
-        return np.concatenate(
-            [
-                self.data.xpos[self._tray],
-                self.data.xquat[self._tray],
-                self.data.xpos[self._nut],
-                self.data.xquat[self._nut],
-                self.target_pos(),
-                [np.sin(yaw), np.cos(yaw)],
-            ]
-        )
+        out = np.empty(self.task_obs_dim)
+        self._task_obs_into(out)
+        return out
 
     def _task_obs_into(self, out: np.ndarray) -> None:
-        yaw = self.target_yaw()
-        sc = self._target_sc
-        sc[0], sc[1] = math.sin(yaw), math.cos(yaw)
-        np.concatenate(self._obs_views, out=out)  # tray and nut poses, target (views bound once)
+        # tray and nut poses, target, target yaw: the batched vector env's kernel, on one-row views
+        rows = self._task_out_rows if out is self._task_out else out[None]
+        K.kit_task_obs(self._row0, rows, *self._task_obs_args)
 
     def _task_extra_state(self) -> np.ndarray:
         return np.array([float(self._placed)])
@@ -214,70 +248,27 @@ class KitAssemblyEnv(AbbDeskEnv):
         self._placed = bool(extra[0] > 0.5)
 
     # ---------------------------------------------------------------- stages
-    def _tray_err(self) -> tuple[float, float]:
-        px, py, _ = self.data.xpos[self._tray].tolist()
-        tx, ty, _ = self.data.mocap_pos[self._target_mocap].tolist()
-        xy = math.hypot(px - tx, py - ty)
-        return xy, abs(wrap_angle(self.tray_yaw() - self.target_yaw()))
-
-    def _tray_in_place(self) -> bool:
-        xy, yaw = self._tray_err()
-        return xy <= POS_TOL and yaw <= YAW_TOL and float(self.data.xpos[self._tray][2]) < 0.004
-
-    def _slot_err(self) -> float:
-        sx, sy, _ = self._point_on(self._tray, _SLOT_LOCAL)
-        nx, ny, _ = self.data.xpos[self._nut].tolist()
-        return math.hypot(nx - sx, ny - sy)
-
-    def _nut_lift(self) -> float:
-        return float(self.data.xpos[self._nut][2] - NUT_HALF_H)
-
-    def _above_nut(self) -> bool:
-        tx, ty, tz = self.data.site_xpos[self.arm.h.tcp].tolist()
-        nx, ny, nz = self.data.xpos[self._nut].tolist()
-        dz = tz - (nz + NUT_HALF_H)
-        return math.hypot(tx - nx, ty - ny) <= 0.015 and 0.01 <= dz <= 0.08
+    # These run every step: compiled kernels on one-row views of the data, the very code the batched vector env
+    # runs on the rows of its batch (stagegym.envs.abb.kernels.kit_track), so both track stages bit for bit.
+    # The grasp and touch checks read the model's contact sensors of the tray and the nut (see _add_props).
+    def _pinch(self, geoms: np.ndarray) -> bool:
+        nut = self._pinch_objects.get(id(geoms))
+        if nut is None:
+            return super()._pinch(geoms)
+        d = self.data
+        return K.kit_holds(0, d.site_xmat[None], d.sensordata[None], self._kit_ids, nut)
 
     def _after_physics(self) -> None:
-        if self.stage >= 4:
-            clearance = float(self.data.xpos[self._nut][2] - self.data.xpos[self._tray][2]) - FLOOR_H - NUT_HALF_H
-            self._placed = self._set_down_latch(self._placed, self._nut_geoms, self._floor_geom, clearance)
+        K.kit_after_physics(self._stage, 0, *self._latch_args)
 
     def _stage_predicate(self, stage: int) -> bool:
-        if stage == 0:
-            return self._grasped(self._tray_geoms)
-        if stage == 1:
-            return self._grasped(self._tray_geoms) and self._tray_in_place()
-        if stage == 2:
-            return (
-                not self._touching(self._pad_ids, self._tray_geoms) and self._tray_in_place() and self._above_nut()
-            )
-        if stage == 3:
-            return self._grasped(self._nut_geoms) and self._nut_lift() >= 0.03
-        d = self._nut_dadr
-        upright = abs(float(self.data.xmat[self._nut][8])) > 0.98  # entry (2, 2) of the row-major rotation
-        return (
-            self._placed
-            and not self._touching(self._pad_ids, self._nut_geoms)
-            and self._touching(self._floor_geom, self._nut_geoms)
-            and upright
-            and math.hypot(*self.data.qvel[d : d + 3].tolist()) < 0.02
-            and self._slot_err() <= SLOT_TOL
-            and self._tray_in_place()
-        )
+        return K.kit_predicate(stage, 0, *self._stage_args)
 
     def _stage_progress(self, stage: int) -> float:
-        # float math: this runs every step
-        if stage == 0:
-            return 1.0 - math.tanh(10.0 * math.dist(self._tcp(), self._point_on(self._tray, _HANDLE_LOCAL)))
-        if stage == 1:
-            return float(self._grasped(self._tray_geoms)) * (1.0 - math.tanh(8.0 * self._tray_err()[0]))
-        if stage == 2:
-            nx, ny, nz = self.data.xpos[self._nut].tolist()
-            return 1.0 - math.tanh(8.0 * math.dist(self._tcp(), (nx, ny, nz + 0.04)))
-        if stage == 3:
-            return float(self._grasped(self._nut_geoms)) * min(self._nut_lift() / 0.03, 1.0)
-        return 1.0 - math.tanh(10.0 * (self._slot_err() + max(self._nut_lift() - FLOOR_H, 0.0)))
+        return K.kit_progress(stage, 0, *self._stage_args)
+
+    def _compute_potential(self) -> float:
+        return K.kit_potential(self._stage, self._num_stages, 0, *self._stage_args)
 
     class Expert(ScriptedExpert):
         """Scripted Kit Assembly expert.

@@ -7,9 +7,11 @@ import numpy as np
 
 from stagegym.envs.abb import kernels as K
 from stagegym.envs.abb.base import (
+    PAD_SLOTS,
     PROP_CONAFFINITY,
     PROP_CONTYPE,
     AbbDeskEnv,
+    add_contact_sensor,
     desk_task,
     add_target_marker,
     quat_yaw,
@@ -30,11 +32,6 @@ GRASP_Z = HALF + 0.006  # tool height above the desk when the jaws hold the stem
 LIFT = 0.04  # "picked up": block raised at least this much
 POS_TOL, YAW_TOL = 0.015, 0.12  # put down in place: within 1.5 cm and about 7 degrees
 MOVE_TOL = 0.02
-#: contacts each pad's contact sensor holds (with their normals). A pad touches at most two cells of the block,
-#: and MuJoCo's box-box collider makes at most 8 contacts a pair; the most seen on one pad over 10,150 steps of
-#: experts, mistake modes, noisy experts and random actions was 8
-PAD_SLOTS = 16
-_FOUND, _NORMAL = 1 << int(mujoco.mjtConDataField.mjCONDATA_FOUND), 1 << int(mujoco.mjtConDataField.mjCONDATA_NORMAL)
 
 
 class TetrisEnv(AbbDeskEnv):
@@ -93,22 +90,10 @@ class TetrisEnv(AbbDeskEnv):
                 contype=PROP_CONTYPE,
                 conaffinity=PROP_CONAFFINITY,
             )
-        # the grasp and touch checks read these (kernels.tetris_held), not the contact list: the batched vector env
-        # binds sensordata as an array of all its envs' rows, which it cannot do with the contact list
-        for name, geom, data, slots in (
-            ("tetromino_left_pad", FINGER_PADS[0], _FOUND | _NORMAL, PAD_SLOTS),
-            ("tetromino_right_pad", FINGER_PADS[1], _FOUND | _NORMAL, PAD_SLOTS),
-            ("tetromino_desk", "desk_top", _FOUND, 1),
-        ):
-            sensor = spec.add_sensor(
-                name=name,
-                type=mujoco.mjtSensor.mjSENS_CONTACT,
-                objtype=mujoco.mjtObj.mjOBJ_GEOM,
-                objname=geom,
-                reftype=mujoco.mjtObj.mjOBJ_BODY,
-                refname="tetromino",
-            )
-            sensor.intprm[:3] = (data, 0, slots)  # fields, no reduction (contacts in the list's order), slots
+        # the grasp and touch checks read these (kernels.tetris_held), not the contact list (see add_contact_sensor)
+        add_contact_sensor(spec, "tetromino_left_pad", FINGER_PADS[0], "tetromino", normals=True)
+        add_contact_sensor(spec, "tetromino_right_pad", FINGER_PADS[1], "tetromino", normals=True)
+        add_contact_sensor(spec, "tetromino_desk", "desk_top", "tetromino", normals=False)
         add_target_marker(
             spec,
             "tetromino_target",
