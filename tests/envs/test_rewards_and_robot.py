@@ -152,13 +152,11 @@ def _sensor_checks(env):
     from stagegym.envs.abb import kernels as K
     from stagegym.envs.abb.base import AbbDeskEnv
 
-    sd = env.data.sensordata
-    if hasattr(env, "_tetris_ids"):
-        ids = env._tetris_ids
+    sd, ids = env.data.sensordata, env._stage_ids
+    if env.sensor_kind == K.TETRIS:
         objects = [(env._block_geoms, ids[K.T_LEFT], ids[K.T_RIGHT])]
         floors = [(np.array([env._desk_id]), env._block_geoms, ids[K.T_DESK])]
     else:
-        ids = env._kit_ids
         objects = [(env._tray_geoms, ids[K.K_LEFT_TRAY], ids[K.K_RIGHT_TRAY]), (env._nut_geoms, ids[K.K_LEFT_NUT], ids[K.K_RIGHT_NUT])]
         floors = [(env._floor_geom, env._nut_geoms, ids[K.K_FLOOR_NUT])]
     checks = {}

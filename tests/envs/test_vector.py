@@ -443,7 +443,7 @@ def test_row_tracked_tasks_step_on_the_rows_and_bring_the_envs_up_to_date_when_r
 def test_subclass_overriding_a_tracked_hook_is_tracked_per_env():
     """An ABB task's subclass with its own stage check (or, for the tasks that grasp, its own grasp check) is not
     row-tracked: its own code runs on copied envs."""
-    from stagegym.envs.abb.batched import KitBatchedHooks, PushBatchedHooks, TetrisBatchedHooks
+    from stagegym.envs.abb.batched import PushBatchedHooks, SensorTrackedHooks
     from stagegym.envs.abb.kit_assembly import KitAssemblyEnv
     from stagegym.envs.abb.tetris import TetrisEnv
 
@@ -461,10 +461,10 @@ def test_subclass_overriding_a_tracked_hook_is_tracked_per_env():
         def _after_physics(self) -> None:
             pass
 
-    assert TetrisBatchedHooks([TetrisEnv() for _ in range(2)]).tracks
-    assert not TetrisBatchedHooks([NoGrasp() for _ in range(2)]).tracks
-    assert KitBatchedHooks([KitAssemblyEnv() for _ in range(2)]).tracks
-    assert not KitBatchedHooks([LaterLatch() for _ in range(2)]).tracks
+    assert SensorTrackedHooks([TetrisEnv() for _ in range(2)]).tracks
+    assert not SensorTrackedHooks([NoGrasp() for _ in range(2)]).tracks
+    assert SensorTrackedHooks([KitAssemblyEnv() for _ in range(2)]).tracks
+    assert not SensorTrackedHooks([LaterLatch() for _ in range(2)]).tracks
 
 
 def os_threads() -> int:

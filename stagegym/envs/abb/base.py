@@ -10,6 +10,7 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
+from stagegym.envs.abb import kernels as K
 from stagegym.envs.abb.robot import FINGER_PADS, FINGER_TRAVEL, HOME_QPOS, ArmController, attach_arm
 from stagegym.envs.base import StageEnv
 from stagegym.sim.assets import load_spec
@@ -245,22 +246,6 @@ class AbbDeskEnv(StageEnv):
         m = d.site_xmat[self.arm.h.tcp]  # the closing axis: column 0 of the row-major tool rotation
         return pinch(contact.geom, contact.frame, self._mask(geoms), self._pad_mask_left, self._pad_mask_right, m[0], m[3], m[6], 0.7)
 
-    def _set_down_latch(self, latched: bool, geoms: np.ndarray, support: np.ndarray, height: float) -> bool:
-        """Track whether an object was *set down*: it rested on ``support`` while both jaws held it.
-
-        ``height`` is the object's clearance above the support. While held, touching the support
-        sets the latch and being carried more than 1 cm above it clears it; once released the
-        latch keeps its value. So an object let go in the air and dropped onto its goal (the
-        outcome reached the wrong way) does not count as placed, while the jaws loosening or the
-        object bouncing as it is released does not undo a proper placement.
-        """
-        if self._grasped(geoms):
-            if self._touching(support, geoms):
-                return True
-            if height > 0.01:
-                return False
-        return latched
-
     def _on_desk(self, geoms: np.ndarray) -> bool:
         return self._touching(np.array([self._desk_id]), geoms)
 
@@ -284,3 +269,97 @@ class AbbDeskEnv(StageEnv):
         return self.Expert(self, noise=noise, mistake=mistake, seed=seed)
 
     Expert: type
+
+
+class SensorStageEnv(AbbDeskEnv):
+    """An ABB task whose stage checks read contact sensors of its model (:func:`add_contact_sensor`) in compiled
+    kernels (``kernels.sensor_*``), with one set-down latch as its episode state: Tetris and Kit Assembly.
+
+    The single env runs the kernels on one-row views of its ``MjData``; the batched vector env and the planners'
+    twins (``batched.SensorTrackedHooks``) run the same machine code over the rows of a ``mujoco.batch``, which
+    binds ``sensordata`` for all its envs (it does not bind MuJoCo's contact list), so both track stages bit for
+    bit. A subclass names its kernels' ``sensor_kind`` (``kernels.TETRIS``, ``kernels.KIT``) and, from its
+    ``_bind_task``, calls :meth:`_bind_sensor_stages` with the ids and constants they read.
+    """
+
+    sensor_kind: int
+
+    @classmethod
+    def _batched_hooks(cls) -> type:
+        from stagegym.envs.abb.batched import SensorTrackedHooks  # imports the vector env: only when batched
+
+        return SensorTrackedHooks
+
+    #: the ``MjData`` fields the stage kernels read, in the kernels' order
+    STAGE_FIELDS = ("qvel", "xpos", "xquat", "xmat", "mocap_pos", "mocap_quat", "site_xpos", "site_xmat", "sensordata")
+    #: the fields the task observation kernel reads (``kernels.sensor_task_obs``)
+    TASK_OBS_FIELDS = ("qvel", "xpos", "xquat", "mocap_pos", "mocap_quat")
+    #: the slot of the set-down latch in the episode state row
+    LATCH = 0
+
+    def _bind_sensor_stages(self, ids: np.ndarray, consts: np.ndarray, pinches: dict[int, tuple[int, int]]) -> None:
+        """Bind the kernels' arguments: ``ids`` and ``consts`` (the task's slots in ``kernels``), and for the pinch
+        check (``_grasped``) the sensor addresses of the left and right pad for each object, keyed by the ``id`` of
+        the object's geom array."""
+        d = self.data
+        self._stage_ids, self._stage_consts, self._pinch_sensors = ids, consts, pinches
+        self._stage_rows = tuple(getattr(d, f)[None] for f in self.STAGE_FIELDS)
+        self._task_obs_args = (*(getattr(d, f)[None] for f in self.TASK_OBS_FIELDS), ids)
+        self._task_out_rows, self._row0 = self._task_out[None], np.zeros(1, dtype=np.int64)
+        self.use_task_row(np.zeros((1, 1)))
+
+    def use_task_row(self, row: np.ndarray) -> None:
+        """Keep the episode's state (the set-down latch) in ``row``, a (1, 1) array (the batched vector env passes
+        a row of its own array; the value moves along)."""
+        old = self.__dict__.get("_task_row")
+        if old is not None:
+            row[:] = old
+        self._task_row = row
+        d, ids, consts = self.data, self._stage_ids, self._stage_consts
+        self._stage_args = (*self._stage_rows, row, ids, consts)
+        self._latch_args = (d.xpos[None], d.site_xmat[None], d.sensordata[None], row, ids, consts)
+
+    @property
+    def _placed(self) -> bool:
+        """Whether the object was set down while held (the latch of the last stage)."""
+        return bool(self._task_row[0, self.LATCH] > 0.5)
+
+    @_placed.setter
+    def _placed(self, placed: bool) -> None:
+        self._task_row[0, self.LATCH] = 1.0 if placed else 0.0
+
+    def _task_extra_state(self) -> np.ndarray:
+        return np.array([float(self._placed)])
+
+    def _set_task_extra_state(self, extra: np.ndarray) -> None:
+        self._placed = bool(extra[0] > 0.5)
+
+    def _task_obs(self) -> np.ndarray:
+        out = np.empty(self.task_obs_dim)
+        self._task_obs_into(out)
+        return out
+
+    def _task_obs_into(self, out: np.ndarray) -> None:
+        rows = self._task_out_rows if out is self._task_out else out[None]
+        K.sensor_task_obs(self.sensor_kind, self._row0, rows, *self._task_obs_args)
+
+    # These run every step: compiled kernels on one-row views of the data, the very code the batched vector env
+    # runs on the rows of its batch (kernels.sensor_track).
+    def _pinch(self, geoms: np.ndarray) -> bool:
+        pads = self._pinch_sensors.get(id(geoms))
+        if pads is None:
+            return super()._pinch(geoms)
+        d = self.data
+        return K.pads_hold(0, d.site_xmat[None], d.sensordata[None], self.arm.h.tcp, pads[0], pads[1], PAD_SLOTS)
+
+    def _after_physics(self) -> None:
+        K.sensor_after_physics(self.sensor_kind, self._stage, 0, *self._latch_args)
+
+    def _stage_predicate(self, stage: int) -> bool:
+        return K.sensor_predicate(self.sensor_kind, stage, 0, *self._stage_args)
+
+    def _stage_progress(self, stage: int) -> float:
+        return K.sensor_progress(self.sensor_kind, stage, 0, *self._stage_args)
+
+    def _compute_potential(self) -> float:
+        return K.sensor_potential(self.sensor_kind, self._stage, self._num_stages, 0, *self._stage_args)

@@ -6,10 +6,10 @@ the shard's physics rows (no per-env state copy), and each env's controller memo
 array here (``ArmController.use_state_row``). The same machine code runs for one env and for a batch, so a
 batched env's step equals a single env's bit for bit; ``tests/envs/test_vector.py`` checks it over episodes
 and resets. The stage tracking and the task's observation terms are compiled kernels over the rows too
-(:class:`RowTrackedHooks`: :class:`PushBatchedHooks`, :class:`TetrisBatchedHooks`, :class:`KitBatchedHooks`), so
-a batched step copies no env's ``MjData`` back out. Tetris and Kit Assembly read their grasp and touch checks from
-contact sensors of the model (:class:`SensorTrackedHooks`), which a batch binds as ``sensordata``; MuJoCo's contact
-list, which ``mujoco.batch`` does not bind as an array, is not read. A subclass of a task's env that overrides a
+(:class:`RowTrackedHooks`: :class:`PushBatchedHooks`, and :class:`SensorTrackedHooks` for Tetris and Kit Assembly),
+so a batched step copies no env's ``MjData`` back out. Tetris and Kit Assembly read their grasp and touch checks from
+contact sensors of the model, which a batch binds as ``sensordata``; MuJoCo's contact list, which ``mujoco.batch``
+does not bind as an array, is not read. A subclass of a task's env that overrides a
 hook the kernels replace is tracked per env (its ``MjData`` copied out after each step).
 """
 
@@ -20,15 +20,13 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from stagegym.envs.abb.kernels import arm_apply, arm_obs, kit_task_obs, kit_track, push_task_obs, push_track, tetris_task_obs, tetris_track
+from stagegym.envs.abb.kernels import arm_apply, arm_obs, push_task_obs, push_track, sensor_task_obs, sensor_track
 from stagegym.envs.guards import DIVERGENCE_WARNINGS
 from stagegym.envs.vector import BatchedHooks
 
 if TYPE_CHECKING:
-    from stagegym.envs.abb.base import AbbDeskEnv
-    from stagegym.envs.abb.kit_assembly import KitAssemblyEnv
+    from stagegym.envs.abb.base import AbbDeskEnv, SensorStageEnv
     from stagegym.envs.abb.push_ball import PushBallEnv
-    from stagegym.envs.abb.tetris import TetrisEnv
     from stagegym.sim.batched import PhysicsShard
 
 
@@ -168,17 +166,23 @@ class PushBatchedHooks(RowTrackedHooks):
 
 
 class SensorTrackedHooks(RowTrackedHooks):
-    """The hooks of a task whose grasp and touch checks read the model's contact sensors (``sensordata`` rows):
-    Tetris and Kit Assembly. ``kernel`` is the task's tracking kernel, ``ids``/``consts`` its env's arrays."""
+    """The hooks of the tasks whose stage checks read the model's contact sensors (``SensorStageEnv``: Tetris,
+    Kit Assembly): the arm's, plus the stage tracking (with the set-down latch) and the task's observation terms
+    on the batch's rows (``kernels.sensor_track``, ``kernels.sensor_task_obs``)."""
 
     task_width = 1  # the set-down latch
     _TRACKED_HOOKS = (*RowTrackedHooks._TRACKED_HOOKS, "_pinch", "_grasped")
-    #: the task's tracking kernel (``kernels.tetris_track`` or ``kernels.kit_track``)
-    kernel: staticmethod
 
-    def __init__(self, envs: list[AbbDeskEnv], ids: np.ndarray, consts: np.ndarray) -> None:
+    @staticmethod
+    def family() -> type:
+        from stagegym.envs.abb.base import SensorStageEnv
+
+        return SensorStageEnv
+
+    def __init__(self, envs: list[SensorStageEnv]) -> None:
         super().__init__(envs)
-        self._ids, self._consts = ids, consts
+        first = envs[0]
+        self._kind, self._ids, self._consts = first.sensor_kind, first._stage_ids, first._stage_consts
 
     def bind(self, shard: PhysicsShard) -> None:
         super().bind(shard)
@@ -189,51 +193,14 @@ class SensorTrackedHooks(RowTrackedHooks):
         super().close()
         self._xquat = self._xmat = self._mocap_quat = self._sensordata = None
 
+    def task_obs(self, ids: np.ndarray, out: np.ndarray) -> None:
+        rows = ids.astype(np.int64, copy=False)
+        sensor_task_obs(self._kind, rows, out, self._qvel, self._xpos, self._xquat, self._mocap, self._mocap_quat, self._ids)
+
     def track_rows(self, rows, stage, seen, completed, unstable, potential) -> None:
         qpos, _, site_xpos, site_xmat, _, _ = self._rows
-        type(self).kernel(
-            rows, stage, seen, self._num_stages, self._warning, DIVERGENCE_WARNINGS, qpos, self._qvel, self._xpos, self._xquat,
-            self._xmat, self._mocap, self._mocap_quat, site_xpos, site_xmat, self._sensordata, self._task, self._ids,
+        sensor_track(
+            self._kind, rows, stage, seen, self._num_stages, self._warning, DIVERGENCE_WARNINGS, qpos, self._qvel, self._xpos,
+            self._xquat, self._xmat, self._mocap, self._mocap_quat, site_xpos, site_xmat, self._sensordata, self._task, self._ids,
             self._consts, completed, unstable, potential,
         )  # fmt: skip
-
-
-class TetrisBatchedHooks(SensorTrackedHooks):
-    """Tetris's hooks: the arm's, plus the stage tracking (with the set-down latch) and the task's observation
-    terms on the batch's rows (``kernels.tetris_track``, ``kernels.tetris_task_obs``)."""
-
-    kernel = staticmethod(tetris_track)
-
-    @staticmethod
-    def family() -> type:
-        from stagegym.envs.abb.tetris import TetrisEnv
-
-        return TetrisEnv
-
-    def __init__(self, envs: list[TetrisEnv]) -> None:
-        super().__init__(envs, envs[0]._tetris_ids, envs[0]._tetris_consts)
-
-    def task_obs(self, ids: np.ndarray, out: np.ndarray) -> None:
-        """Block pose and velocity, target and its yaw (``TetrisEnv._task_obs``) from the rows."""
-        rows = ids.astype(np.int64, copy=False)
-        tetris_task_obs(rows, out, self._qvel, self._xpos, self._xquat, self._mocap, self._mocap_quat, self._ids)
-
-
-class KitBatchedHooks(SensorTrackedHooks):
-    """Kit Assembly's hooks: the arm's, plus the stage tracking (with the nut's set-down latch) and the task's
-    observation terms on the batch's rows (``kernels.kit_track``, ``kernels.kit_task_obs``)."""
-
-    kernel = staticmethod(kit_track)
-
-    @staticmethod
-    def family() -> type:
-        from stagegym.envs.abb.kit_assembly import KitAssemblyEnv
-
-        return KitAssemblyEnv
-
-    def __init__(self, envs: list[KitAssemblyEnv]) -> None:
-        super().__init__(envs, envs[0]._kit_ids, envs[0]._kit_consts)
-
-    def task_obs(self, ids: np.ndarray, out: np.ndarray) -> None:
-        """Tray and nut poses, target and its yaw (``KitAssemblyEnv._task_obs``) from the rows."""
-        kit_task_obs(ids.astype(np.int64, copy=False), out, self._xpos, self._xquat, self._mocap, self._mocap_quat, self._ids)

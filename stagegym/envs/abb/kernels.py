@@ -314,14 +314,19 @@ def push_task_obs(rows, out, qvel, xpos, mocap_pos, task, ids) -> None:
             o[9 + k] = task[i, P_SX + k]
 
 
+@njit(cache=True)
+def _staged(k, num_stages, progress) -> float:
+    """``StageEnv``'s potential at stage ``k`` < ``num_stages``: ``(k + progress) / num_stages``, the progress
+    clipped into [0, 0.999]."""
+    return (k + min(max(progress, 0.0), 0.999)) / num_stages
+
+
 @njit(f"float64(int64, {_PUSH_ARGS})", cache=True)
 def push_potential(k, num_stages, i, qpos, qvel, xpos, mocap_pos, site_xpos, task, ids, consts) -> float:
-    """``StageEnv``'s potential of env row ``i`` at stage ``k``: ``(k + progress) / num_stages``, the progress
-    clipped into [0, 0.999]; 1 once every stage is done."""
+    """``StageEnv``'s potential of env row ``i`` at stage ``k``; 1 once every stage is done."""
     if k >= num_stages:
         return 1.0
-    p = push_progress(k, i, qpos, qvel, xpos, mocap_pos, site_xpos, task, ids, consts)
-    return (k + min(max(p, 0.0), 0.999)) / num_stages
+    return _staged(k, num_stages, push_progress(k, i, qpos, qvel, xpos, mocap_pos, site_xpos, task, ids, consts))
 
 
 @njit(cache=True)
@@ -384,7 +389,7 @@ T_CONSTS = ("LIFT", "MOVE_TOL", "POS_TOL", "YAW_TOL", "HALF")
 T_PLACED = 0
 #: a pad's contact counts as pressing when its normal is within ~45 degrees of the closing axis
 PINCH_COS = 0.7
-_TETRIS_ARGS = (
+_SENSOR_ARGS = (
     f"int64, int64, {_R2}, {_R3}, {_R3}, {_R3}, {_R3}, {_R3}, {_R3}, {_R3}, {_R2}, {_R2}, {_I1}, "
     "Array(float64, 1, 'A', readonly=True)"
 )
@@ -439,7 +444,7 @@ def _tetris_terms(i, xpos, xquat, mocap_pos, mocap_quat, ids, consts) -> tuple[f
     return lift, err, yaw_err
 
 
-@njit(f"boolean({_TETRIS_ARGS})", cache=True)
+@njit(f"boolean({_SENSOR_ARGS})", cache=True)
 def tetris_predicate(k, i, qvel, xpos, xquat, xmat, mocap_pos, mocap_quat, site_xpos, site_xmat, sensordata, task, ids, consts) -> bool:
     """Whether stage ``k`` of Tetris holds in env row ``i``."""
     lift, err, yaw_err = _tetris_terms(i, xpos, xquat, mocap_pos, mocap_quat, ids, consts)
@@ -466,7 +471,7 @@ def tetris_predicate(k, i, qvel, xpos, xquat, xmat, mocap_pos, mocap_quat, site_
     )
 
 
-@njit(f"float64({_TETRIS_ARGS})", cache=True)
+@njit(f"float64({_SENSOR_ARGS})", cache=True)
 def tetris_progress(k, i, qvel, xpos, xquat, xmat, mocap_pos, mocap_quat, site_xpos, site_xmat, sensordata, task, ids, consts) -> float:
     """The shaping term in [0, 1) of stage ``k`` in env row ``i``: tool to grasp point, lift, block to outline,
     placement error."""
@@ -487,20 +492,12 @@ def tetris_progress(k, i, qvel, xpos, xquat, xmat, mocap_pos, mocap_quat, site_x
     return held * (1.0 - math.tanh(8.0 * err))
 
 
-@njit(f"float64(int64, {_TETRIS_ARGS})", cache=True)
-def tetris_potential(k, num_stages, i, qvel, xpos, xquat, xmat, mocap_pos, mocap_quat, site_xpos, site_xmat, sensordata, task, ids, consts) -> float:
-    """``StageEnv``'s potential of env row ``i`` at stage ``k`` (see :func:`push_potential`)."""
-    if k >= num_stages:
-        return 1.0
-    p = tetris_progress(k, i, qvel, xpos, xquat, xmat, mocap_pos, mocap_quat, site_xpos, site_xmat, sensordata, task, ids, consts)
-    return (k + min(max(p, 0.0), 0.999)) / num_stages
-
-
 @njit(f"void(int64, int64, {_R3}, {_R3}, {_R2}, {_F2}, {_I1}, Array(float64, 1, 'A', readonly=True))", cache=True)
 def tetris_after_physics(k, i, xpos, site_xmat, sensordata, task, ids, consts) -> None:
     """The set-down latch of env row ``i`` while it works on ``put_down`` (``k`` = 3): held by both pads, the block
-    touching the desk sets it, carried more than 1 cm above the desk clears it; once released it keeps its value
-    (``AbbDeskEnv._set_down_latch``)."""
+    touching the desk sets it, carried more than 1 cm above the desk clears it; once released it keeps its value. So a
+    block let go in the air and dropped onto its outline (the outcome reached the wrong way) does not count as
+    placed, while the jaws loosening or the block bouncing as it is released does not undo a proper placement."""
     if k < 3 or not tetris_held(i, site_xmat, sensordata, ids):
         return
     if sensordata[i, ids[T_DESK]] > 0:
@@ -527,32 +524,6 @@ def tetris_task_obs(rows, out, qvel, xpos, xquat, mocap_pos, mocap_quat, ids) ->
         o[13], o[14] = math.sin(yaw), math.cos(yaw)
 
 
-@njit(
-    f"void({_I1}, int64[:], int64[:], int64, Array(int32, 3, 'A', readonly=True), int64[:], {_R2}, {_R2}, {_R3}, {_R3}, {_R3}, "
-    f"{_R3}, {_R3}, {_R3}, {_R3}, {_R2}, {_F2}, {_I1}, Array(float64, 1, 'A', readonly=True), int64[:], boolean[:], float64[:])",
-    cache=True,
-)
-def tetris_track(
-    rows, stage, seen, num_stages, warning, kinds, qpos, qvel, xpos, xquat, xmat, mocap_pos, mocap_quat, site_xpos, site_xmat,
-    sensordata, task, ids, consts, completed, unstable, potential,
-):  # fmt: skip
-    """One control step's stage tracking of the Tetris envs ``rows`` (see :func:`push_track`), with the set-down
-    latch between the divergence check and the predicate, as ``StageEnv._track_step`` runs ``_after_physics``."""
-    for r in range(rows.shape[0]):
-        i = rows[r]
-        unstable[r] = _row_diverged(i, r, seen, warning, kinds, qpos, qvel, mocap_pos)
-        completed[r] = -1
-        if unstable[r]:
-            continue
-        k = stage[r]
-        tetris_after_physics(k, i, xpos, site_xmat, sensordata, task, ids, consts)
-        args = (qvel, xpos, xquat, xmat, mocap_pos, mocap_quat, site_xpos, site_xmat, sensordata, task, ids, consts)
-        if k < num_stages and tetris_predicate(k, i, *args):
-            stage[r] = k + 1
-            completed[r] = k
-        potential[r] = tetris_potential(stage[r], num_stages, i, *args)
-
-
 # --------------------------------------------------------------------------- Kit Assembly's stage terms
 # As Tetris's: the grasp and touch checks read five contact sensors (each pad against the tray and against the
 # nut, with the normals; the tray's floor against the nut), see ``KitAssemblyEnv``.
@@ -564,7 +535,6 @@ def tetris_track(
 K_CONSTS = ("POS_TOL", "YAW_TOL", "SLOT_TOL", "FLOOR_H", "NUT_HALF_H")
 #: the per-env episode state in ``task``: whether the nut was set down while held (the latch)
 K_PLACED = 0
-_KIT_ARGS = _TETRIS_ARGS
 
 
 @njit(cache=True)
@@ -601,7 +571,7 @@ def _slot_err(i, xpos, xmat, ids, consts) -> float:
     return math.hypot(xpos[i, n, 0] - sx, xpos[i, n, 1] - sy)
 
 
-@njit(f"boolean({_KIT_ARGS})", cache=True)
+@njit(f"boolean({_SENSOR_ARGS})", cache=True)
 def kit_predicate(k, i, qvel, xpos, xquat, xmat, mocap_pos, mocap_quat, site_xpos, site_xmat, sensordata, task, ids, consts) -> bool:
     """Whether stage ``k`` of Kit Assembly holds in env row ``i``."""
     if k == 0:
@@ -632,7 +602,7 @@ def kit_predicate(k, i, qvel, xpos, xquat, xmat, mocap_pos, mocap_quat, site_xpo
     )
 
 
-@njit(f"float64({_KIT_ARGS})", cache=True)
+@njit(f"float64({_SENSOR_ARGS})", cache=True)
 def kit_progress(k, i, qvel, xpos, xquat, xmat, mocap_pos, mocap_quat, site_xpos, site_xmat, sensordata, task, ids, consts) -> float:
     """The shaping term in [0, 1) of stage ``k`` in env row ``i``: tool to the tab, tray to its outline, tool to
     4 cm above the nut, nut lift, nut to the slot."""
@@ -653,15 +623,6 @@ def kit_progress(k, i, qvel, xpos, xquat, xmat, mocap_pos, mocap_quat, site_xpos
         held = 1.0 if kit_holds(i, site_xmat, sensordata, ids, True) else 0.0
         return held * min(lift / 0.03, 1.0)
     return 1.0 - math.tanh(10.0 * (_slot_err(i, xpos, xmat, ids, consts) + max(lift - consts[3], 0.0)))
-
-
-@njit(f"float64(int64, {_KIT_ARGS})", cache=True)
-def kit_potential(k, num_stages, i, qvel, xpos, xquat, xmat, mocap_pos, mocap_quat, site_xpos, site_xmat, sensordata, task, ids, consts) -> float:
-    """``StageEnv``'s potential of env row ``i`` at stage ``k`` (see :func:`push_potential`)."""
-    if k >= num_stages:
-        return 1.0
-    p = kit_progress(k, i, qvel, xpos, xquat, xmat, mocap_pos, mocap_quat, site_xpos, site_xmat, sensordata, task, ids, consts)
-    return (k + min(max(p, 0.0), 0.999)) / num_stages
 
 
 @njit(f"void(int64, int64, {_R3}, {_R3}, {_R2}, {_F2}, {_I1}, Array(float64, 1, 'A', readonly=True))", cache=True)
@@ -695,16 +656,66 @@ def kit_task_obs(rows, out, xpos, xquat, mocap_pos, mocap_quat, ids) -> None:
         o[17], o[18] = math.sin(yaw), math.cos(yaw)
 
 
+# --------------------------------------------------------------------------- the tasks that read contact sensors
+# One entry for Tetris and Kit Assembly (``kind``), so the envs (``SensorStageEnv``) and the batched hooks
+# (``SensorTrackedHooks``) share one path; numba compiles both branches into each.
+#: the tasks, as ``kind``
+TETRIS, KIT = 0, 1
+
+
+@njit(f"boolean(int64, {_SENSOR_ARGS})", cache=True)
+def sensor_predicate(kind, k, i, qvel, xpos, xquat, xmat, mocap_pos, mocap_quat, site_xpos, site_xmat, sensordata, task, ids, consts) -> bool:
+    """Whether stage ``k`` of the task ``kind`` holds in env row ``i``."""
+    args = (qvel, xpos, xquat, xmat, mocap_pos, mocap_quat, site_xpos, site_xmat, sensordata, task, ids, consts)
+    return tetris_predicate(k, i, *args) if kind == TETRIS else kit_predicate(k, i, *args)
+
+
+@njit(f"float64(int64, {_SENSOR_ARGS})", cache=True)
+def sensor_progress(kind, k, i, qvel, xpos, xquat, xmat, mocap_pos, mocap_quat, site_xpos, site_xmat, sensordata, task, ids, consts) -> float:
+    """The shaping term of stage ``k`` of the task ``kind`` in env row ``i``."""
+    args = (qvel, xpos, xquat, xmat, mocap_pos, mocap_quat, site_xpos, site_xmat, sensordata, task, ids, consts)
+    return tetris_progress(k, i, *args) if kind == TETRIS else kit_progress(k, i, *args)
+
+
+@njit(f"float64(int64, int64, {_SENSOR_ARGS})", cache=True)
+def sensor_potential(kind, k, num_stages, i, qvel, xpos, xquat, xmat, mocap_pos, mocap_quat, site_xpos, site_xmat, sensordata, task, ids, consts) -> float:
+    """``StageEnv``'s potential of env row ``i`` of the task ``kind`` at stage ``k``; 1 once every stage is done."""
+    if k >= num_stages:
+        return 1.0
+    args = (qvel, xpos, xquat, xmat, mocap_pos, mocap_quat, site_xpos, site_xmat, sensordata, task, ids, consts)
+    return _staged(k, num_stages, sensor_progress(kind, k, i, *args))
+
+
+@njit(f"void(int64, int64, int64, {_R3}, {_R3}, {_R2}, {_F2}, {_I1}, Array(float64, 1, 'A', readonly=True))", cache=True)
+def sensor_after_physics(kind, k, i, xpos, site_xmat, sensordata, task, ids, consts) -> None:
+    """The set-down latch of env row ``i`` of the task ``kind`` (:func:`tetris_after_physics`, :func:`kit_after_physics`)."""
+    if kind == TETRIS:
+        tetris_after_physics(k, i, xpos, site_xmat, sensordata, task, ids, consts)
+    else:
+        kit_after_physics(k, i, xpos, site_xmat, sensordata, task, ids, consts)
+
+
+@njit(f"void(int64, {_I1}, {_F2}, {_R2}, {_R3}, {_R3}, {_R3}, {_R3}, {_I1})", cache=True)
+def sensor_task_obs(kind, rows, out, qvel, xpos, xquat, mocap_pos, mocap_quat, ids) -> None:
+    """The task observation terms of the task ``kind`` (:func:`tetris_task_obs`, :func:`kit_task_obs`)."""
+    if kind == TETRIS:
+        tetris_task_obs(rows, out, qvel, xpos, xquat, mocap_pos, mocap_quat, ids)
+    else:
+        kit_task_obs(rows, out, xpos, xquat, mocap_pos, mocap_quat, ids)
+
+
 @njit(
-    f"void({_I1}, int64[:], int64[:], int64, Array(int32, 3, 'A', readonly=True), int64[:], {_R2}, {_R2}, {_R3}, {_R3}, {_R3}, "
-    f"{_R3}, {_R3}, {_R3}, {_R3}, {_R2}, {_F2}, {_I1}, Array(float64, 1, 'A', readonly=True), int64[:], boolean[:], float64[:])",
+    f"void(int64, {_I1}, int64[:], int64[:], int64, Array(int32, 3, 'A', readonly=True), int64[:], {_R2}, {_R2}, {_R3}, {_R3}, "
+    f"{_R3}, {_R3}, {_R3}, {_R3}, {_R3}, {_R2}, {_F2}, {_I1}, Array(float64, 1, 'A', readonly=True), int64[:], boolean[:], float64[:])",
     cache=True,
 )
-def kit_track(
-    rows, stage, seen, num_stages, warning, kinds, qpos, qvel, xpos, xquat, xmat, mocap_pos, mocap_quat, site_xpos, site_xmat,
+def sensor_track(
+    kind, rows, stage, seen, num_stages, warning, kinds, qpos, qvel, xpos, xquat, xmat, mocap_pos, mocap_quat, site_xpos, site_xmat,
     sensordata, task, ids, consts, completed, unstable, potential,
 ):  # fmt: skip
-    """One control step's stage tracking of the Kit Assembly envs ``rows`` (see :func:`tetris_track`)."""
+    """One control step's stage tracking of the envs ``rows`` of the task ``kind`` (see :func:`push_track`), with
+    the set-down latch between the divergence check and the predicate, as ``StageEnv._track_step`` runs
+    ``_after_physics``."""
     for r in range(rows.shape[0]):
         i = rows[r]
         unstable[r] = _row_diverged(i, r, seen, warning, kinds, qpos, qvel, mocap_pos)
@@ -712,9 +723,9 @@ def kit_track(
         if unstable[r]:
             continue
         k = stage[r]
-        kit_after_physics(k, i, xpos, site_xmat, sensordata, task, ids, consts)
+        sensor_after_physics(kind, k, i, xpos, site_xmat, sensordata, task, ids, consts)
         args = (qvel, xpos, xquat, xmat, mocap_pos, mocap_quat, site_xpos, site_xmat, sensordata, task, ids, consts)
-        if k < num_stages and kit_predicate(k, i, *args):
+        if k < num_stages and sensor_predicate(kind, k, i, *args):
             stage[r] = k + 1
             completed[r] = k
-        potential[r] = kit_potential(stage[r], num_stages, i, *args)
+        potential[r] = sensor_potential(kind, stage[r], num_stages, i, *args)

@@ -10,7 +10,7 @@ from stagegym.envs.abb.base import (
     PAD_SLOTS,
     PROP_CONAFFINITY,
     PROP_CONTYPE,
-    AbbDeskEnv,
+    SensorStageEnv,
     add_contact_sensor,
     desk_task,
     add_target_marker,
@@ -37,7 +37,7 @@ SLOT_TOL = 0.025
 _SLOT3 = np.array([SLOT[0], SLOT[1], 0.0])
 
 
-class KitAssemblyEnv(AbbDeskEnv):
+class KitAssemblyEnv(SensorStageEnv):
     """Kit Assembly with the ABB YuMi arm: grasp the kit tray, drag it to its target, move to the nut, pick the nut up, place it in the kit.
 
     ## Action
@@ -75,6 +75,7 @@ class KitAssemblyEnv(AbbDeskEnv):
         max_episode_steps=300,
     )
     task_obs_dim = 19
+    sensor_kind = K.KIT
 
     # ---------------------------------------------------------------- model
     def _add_props(self, spec: mujoco.MjSpec) -> None:
@@ -125,7 +126,7 @@ class KitAssemblyEnv(AbbDeskEnv):
             contype=PROP_CONTYPE,
             conaffinity=PROP_CONAFFINITY,
         )
-        # the grasp and touch checks read these (kernels.kit_predicate), not the contact list (see add_contact_sensor)
+        # the grasp and touch checks read these (kernels.sensor_predicate), not the contact list (see add_contact_sensor)
         for body in ("kit", "nut"):
             add_contact_sensor(spec, f"{body}_left_pad", FINGER_PADS[0], body, normals=True)
             add_contact_sensor(spec, f"{body}_right_pad", FINGER_PADS[1], body, normals=True)
@@ -143,14 +144,8 @@ class KitAssemblyEnv(AbbDeskEnv):
             rgba=(0.15, 0.7, 0.3, 0.7),
         )
 
-    @classmethod
-    def _batched_hooks(cls) -> type:
-        from stagegym.envs.abb.batched import KitBatchedHooks  # imports the vector env: only when batched
-
-        return KitBatchedHooks
-
     def _bind_task(self) -> None:
-        m, d = self.model, self.data
+        m = self.model
         self._tray = m.body("kit").id
         self._tray_geoms = self._body_geoms("kit")
         self._floor_geom = np.array([m.geom("kit_floor").id])
@@ -166,35 +161,12 @@ class KitAssemblyEnv(AbbDeskEnv):
         sensors = ("kit_left_pad", "kit_right_pad", "nut_left_pad", "nut_right_pad", "nut_kit_floor")
         ids[K.K_LEFT_TRAY : K.K_FLOOR_NUT + 1] = [m.sensor(n).adr[0] for n in sensors]
         consts = {"POS_TOL": POS_TOL, "YAW_TOL": YAW_TOL, "SLOT_TOL": SLOT_TOL, "FLOOR_H": FLOOR_H, "NUT_HALF_H": NUT_HALF_H}
-        self._kit_ids, self._kit_consts = ids, np.array([*(consts[c] for c in K.K_CONSTS), *HANDLE, *_SLOT3])
-        #: one-row views of the data the stage kernels read (``stagegym.envs.abb.kernels.kit_predicate``)
-        self._stage_rows = tuple(
-            getattr(d, f)[None] for f in ("qvel", "xpos", "xquat", "xmat", "mocap_pos", "mocap_quat", "site_xpos", "site_xmat", "sensordata")
-        )
-        self._task_obs_args = (d.xpos[None], d.xquat[None], d.mocap_pos[None], d.mocap_quat[None], ids)
-        self._task_out_rows, self._row0 = self._task_out[None], np.zeros(1, dtype=np.int64)
-        self._pinch_objects = {id(self._tray_geoms): False, id(self._nut_geoms): True}  # _pinch: which object
-        self.use_task_row(np.zeros((1, 1)))
-
-    def use_task_row(self, row: np.ndarray) -> None:
-        """Keep the episode's state (the set-down latch, ``kernels.K_PLACED``) in ``row``, a (1, 1) array (the
-        batched vector env passes a row of its own array; the value moves along)."""
-        old = self.__dict__.get("_task_row")
-        if old is not None:
-            row[:] = old
-        self._task_row = row
-        d = self.data
-        self._stage_args = (*self._stage_rows, row, self._kit_ids, self._kit_consts)
-        self._latch_args = (d.xpos[None], d.site_xmat[None], d.sensordata[None], row, self._kit_ids, self._kit_consts)
-
-    @property
-    def _placed(self) -> bool:
-        """Whether the nut was set down while held (the latch of ``place_nut``)."""
-        return bool(self._task_row[0, K.K_PLACED] > 0.5)
-
-    @_placed.setter
-    def _placed(self, placed: bool) -> None:
-        self._task_row[0, K.K_PLACED] = 1.0 if placed else 0.0
+        consts = np.array([*(consts[c] for c in K.K_CONSTS), *HANDLE, *_SLOT3])
+        pinches = {
+            id(self._tray_geoms): (ids[K.K_LEFT_TRAY], ids[K.K_RIGHT_TRAY]),
+            id(self._nut_geoms): (ids[K.K_LEFT_NUT], ids[K.K_RIGHT_NUT]),
+        }
+        self._bind_sensor_stages(ids, consts, pinches)
 
     def _reset_task(self, rng: np.random.Generator) -> None:
         side = rng.choice([-1.0, 1.0])
@@ -230,45 +202,6 @@ class KitAssemblyEnv(AbbDeskEnv):
     def tray_point(self, local: np.ndarray) -> np.ndarray:
         """World position of a point given in the tray frame."""
         return np.array(self._point_on(self._tray, tuple(np.asarray(local, dtype=np.float64).tolist())))
-
-    def _task_obs(self) -> np.ndarray:
-        out = np.empty(self.task_obs_dim)
-        self._task_obs_into(out)
-        return out
-
-    def _task_obs_into(self, out: np.ndarray) -> None:
-        # tray and nut poses, target, target yaw: the batched vector env's kernel, on one-row views
-        rows = self._task_out_rows if out is self._task_out else out[None]
-        K.kit_task_obs(self._row0, rows, *self._task_obs_args)
-
-    def _task_extra_state(self) -> np.ndarray:
-        return np.array([float(self._placed)])
-
-    def _set_task_extra_state(self, extra: np.ndarray) -> None:
-        self._placed = bool(extra[0] > 0.5)
-
-    # ---------------------------------------------------------------- stages
-    # These run every step: compiled kernels on one-row views of the data, the very code the batched vector env
-    # runs on the rows of its batch (stagegym.envs.abb.kernels.kit_track), so both track stages bit for bit.
-    # The grasp and touch checks read the model's contact sensors of the tray and the nut (see _add_props).
-    def _pinch(self, geoms: np.ndarray) -> bool:
-        nut = self._pinch_objects.get(id(geoms))
-        if nut is None:
-            return super()._pinch(geoms)
-        d = self.data
-        return K.kit_holds(0, d.site_xmat[None], d.sensordata[None], self._kit_ids, nut)
-
-    def _after_physics(self) -> None:
-        K.kit_after_physics(self._stage, 0, *self._latch_args)
-
-    def _stage_predicate(self, stage: int) -> bool:
-        return K.kit_predicate(stage, 0, *self._stage_args)
-
-    def _stage_progress(self, stage: int) -> float:
-        return K.kit_progress(stage, 0, *self._stage_args)
-
-    def _compute_potential(self) -> float:
-        return K.kit_potential(self._stage, self._num_stages, 0, *self._stage_args)
 
     class Expert(ScriptedExpert):
         """Scripted Kit Assembly expert.

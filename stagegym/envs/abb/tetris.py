@@ -10,7 +10,7 @@ from stagegym.envs.abb.base import (
     PAD_SLOTS,
     PROP_CONAFFINITY,
     PROP_CONTYPE,
-    AbbDeskEnv,
+    SensorStageEnv,
     add_contact_sensor,
     desk_task,
     add_target_marker,
@@ -34,7 +34,7 @@ POS_TOL, YAW_TOL = 0.015, 0.12  # put down in place: within 1.5 cm and about 7 d
 MOVE_TOL = 0.02
 
 
-class TetrisEnv(AbbDeskEnv):
+class TetrisEnv(SensorStageEnv):
     """Tetris with the ABB YuMi arm: catch the T-block, pick it up, move it over its outline, put it down.
 
     ## Action
@@ -73,6 +73,7 @@ class TetrisEnv(AbbDeskEnv):
         max_episode_steps=200,
     )
     task_obs_dim = 15
+    sensor_kind = K.TETRIS
 
     # ---------------------------------------------------------------- model
     def _add_props(self, spec: mujoco.MjSpec) -> None:
@@ -90,7 +91,7 @@ class TetrisEnv(AbbDeskEnv):
                 contype=PROP_CONTYPE,
                 conaffinity=PROP_CONAFFINITY,
             )
-        # the grasp and touch checks read these (kernels.tetris_held), not the contact list (see add_contact_sensor)
+        # the grasp and touch checks read these (kernels.sensor_predicate), not the contact list (see add_contact_sensor)
         add_contact_sensor(spec, "tetromino_left_pad", FINGER_PADS[0], "tetromino", normals=True)
         add_contact_sensor(spec, "tetromino_right_pad", FINGER_PADS[1], "tetromino", normals=True)
         add_contact_sensor(spec, "tetromino_desk", "desk_top", "tetromino", normals=False)
@@ -101,14 +102,8 @@ class TetrisEnv(AbbDeskEnv):
             rgba=(0.15, 0.7, 0.3, 0.55),
         )
 
-    @classmethod
-    def _batched_hooks(cls) -> type:
-        from stagegym.envs.abb.batched import TetrisBatchedHooks  # imports the vector env: only when batched
-
-        return TetrisBatchedHooks
-
     def _bind_task(self) -> None:
-        m, d = self.model, self.data
+        m = self.model
         self._block = m.body("tetromino").id
         self._block_geoms = self._body_geoms("tetromino")
         self._block_qadr = m.joint("tetromino_free").qposadr[0]
@@ -119,35 +114,8 @@ class TetrisEnv(AbbDeskEnv):
         ids[K.T_LEFT], ids[K.T_RIGHT], ids[K.T_DESK] = (m.sensor(n).adr[0] for n in ("tetromino_left_pad", "tetromino_right_pad", "tetromino_desk"))
         ids[K.T_SLOTS] = PAD_SLOTS
         consts = {"LIFT": LIFT, "MOVE_TOL": MOVE_TOL, "POS_TOL": POS_TOL, "YAW_TOL": YAW_TOL, "HALF": HALF}
-        self._tetris_ids, self._tetris_consts = ids, np.array([*(consts[c] for c in K.T_CONSTS), *STEM])
-        #: one-row views of the data the stage kernels read (``stagegym.envs.abb.kernels.tetris_predicate``)
-        self._stage_rows = tuple(
-            getattr(d, f)[None] for f in ("qvel", "xpos", "xquat", "xmat", "mocap_pos", "mocap_quat", "site_xpos", "site_xmat", "sensordata")
-        )
-        self._held_args = (d.site_xmat[None], d.sensordata[None], ids)
-        self._task_out_rows, self._row0 = self._task_out[None], np.zeros(1, dtype=np.int64)
-        self.use_task_row(np.zeros((1, 1)))
-
-    def use_task_row(self, row: np.ndarray) -> None:
-        """Keep the episode's state (the set-down latch, ``kernels.T_PLACED``) in ``row``, a (1, 1) array (the
-        batched vector env passes a row of its own array; the value moves along)."""
-        old = self.__dict__.get("_task_row")
-        if old is not None:
-            row[:] = old
-        self._task_row = row
-        d = self.data
-        self._stage_args = (*self._stage_rows, row, self._tetris_ids, self._tetris_consts)
-        self._latch_args = (d.xpos[None], d.site_xmat[None], d.sensordata[None], row, self._tetris_ids, self._tetris_consts)
-        self._task_obs_args = (d.qvel[None], d.xpos[None], d.xquat[None], d.mocap_pos[None], d.mocap_quat[None], self._tetris_ids)
-
-    @property
-    def _placed(self) -> bool:
-        """Whether the block was set down while held (the latch of ``put_down``)."""
-        return bool(self._task_row[0, K.T_PLACED] > 0.5)
-
-    @_placed.setter
-    def _placed(self, placed: bool) -> None:
-        self._task_row[0, K.T_PLACED] = 1.0 if placed else 0.0
+        consts = np.array([*(consts[c] for c in K.T_CONSTS), *STEM])
+        self._bind_sensor_stages(ids, consts, {id(self._block_geoms): (ids[K.T_LEFT], ids[K.T_RIGHT])})
 
     def _reset_task(self, rng: np.random.Generator) -> None:
         side = rng.choice([-1.0, 1.0])
@@ -176,43 +144,6 @@ class TetrisEnv(AbbDeskEnv):
     def stem_pos(self) -> np.ndarray:
         """World position of the stem cell's centre (where the jaws take the block)."""
         return np.array(self._point_on(self._block, _STEM))
-
-    def _task_obs(self) -> np.ndarray:
-        out = np.empty(self.task_obs_dim)
-        self._task_obs_into(out)
-        return out
-
-    def _task_obs_into(self, out: np.ndarray) -> None:
-        # block position, orientation, velocity, target, target yaw: the batched vector env's kernel, on one-row views
-        rows = self._task_out_rows if out is self._task_out else out[None]
-        K.tetris_task_obs(self._row0, rows, *self._task_obs_args)
-
-    def _task_extra_state(self) -> np.ndarray:
-        return np.array([float(self._placed)])
-
-    def _set_task_extra_state(self, extra: np.ndarray) -> None:
-        self._placed = bool(extra[0] > 0.5)
-
-    # ---------------------------------------------------------------- stages
-    # These run every step: compiled kernels on one-row views of the data, the very code the batched vector env
-    # runs on the rows of its batch (stagegym.envs.abb.kernels.tetris_track), so both track stages bit for bit.
-    # The grasp and touch checks read the model's contact sensors of the block (see _add_props).
-    def _pinch(self, geoms: np.ndarray) -> bool:
-        if geoms is self._block_geoms:
-            return K.tetris_held(0, *self._held_args)
-        return super()._pinch(geoms)
-
-    def _after_physics(self) -> None:
-        K.tetris_after_physics(self._stage, 0, *self._latch_args)
-
-    def _stage_predicate(self, stage: int) -> bool:
-        return K.tetris_predicate(stage, 0, *self._stage_args)
-
-    def _stage_progress(self, stage: int) -> float:
-        return K.tetris_progress(stage, 0, *self._stage_args)
-
-    def _compute_potential(self) -> float:
-        return K.tetris_potential(self._stage, self._num_stages, 0, *self._stage_args)
 
     class Expert(ScriptedExpert):
         """Scripted Tetris expert.
