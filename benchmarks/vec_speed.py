@@ -20,6 +20,9 @@ ratio to a figure of the same run, with the core count and the ``uptime`` load a
 * ``cpu model``: CPU time per env step of the batched env's calling thread and of its other threads
   against one env's; on free cores a step takes about the larger of the two, so ``one env / larger`` is
   an *estimate* of the batched ratio there, robust to neighbours (labelled as such, not a goal figure);
+* ``rows``: the batched env that tracks stages on the batch's rows (the default of the ABB tasks) against the
+  same build's per-env tracking (a subclass of the task that overrides a tracked hook with itself, so its
+  stepped ``MjData`` are copied out and tracked one by one): what the row tracking alone buys, N = 2 ... 16;
 * ``cem``: CEM-sim candidate steps/s (``CEMPlanner.plan`` on Push a Ball, default population 32) with
   ``CEMConfig.threads=2`` against ``threads=1`` (goal >= 1.7).
 
@@ -29,7 +32,7 @@ machine's speed or a neighbour hits both alike; the rates shown are the medians 
 cores) the scaling figures say more about the neighbours than about the code; every row carries the load.
 Nothing here asserts a time.
 
-Run: ``.venv/bin/python benchmarks/vec_speed.py [--parts state,pixels,cem]`` (about 3 minutes on 2 cores); writes
+Run: ``.venv/bin/python benchmarks/vec_speed.py [--parts state,pixels,cem,rows]`` (about 3 minutes on 2 cores); writes
 ``benchmarks/vec_speed.csv`` and ``benchmarks/vec_speed.md``.
 """
 
@@ -206,6 +209,17 @@ class Cem:
         self.env.close()
 
 
+def per_env_tracked(env_id: str) -> type:
+    """The task's env class with one stage hook overridden by itself: the same behaviour, but the batched hooks
+    no longer recognise their task's hooks and track each env on its copied-out ``MjData``."""
+    cls = gym.envs.registration.load_env_creator(gym.spec(env_id).entry_point)
+
+    def _stage_progress(self, stage: int) -> float:
+        return cls._stage_progress(self, stage)
+
+    return type(f"{cls.__name__}TrackedPerEnv", (cls,), {"_stage_progress": _stage_progress})
+
+
 def paired(make_ref: Callable[[], Stepper], make_test: Callable[[], Stepper], steps: int, chunks: int) -> tuple[float, float, float]:
     """Median rates of a reference and a test, and the median of their per-pair ratios: both alive side by
     side, timed in ``chunks`` alternating chunks of ``steps`` each, so a drift in the machine's speed (or a
@@ -249,12 +263,12 @@ def main() -> None:
     ap.add_argument("--n", default="2,4,8,16", help="numbers of envs")
     ap.add_argument("--plans", type=int, default=1, help="CEM planning steps per chunk")
     ap.add_argument("--chunks", type=int, default=5, help="paired chunks per figure; the ratio is their median")
-    ap.add_argument("--parts", default="state,pixels,cem", help="what to measure: any of state, pixels, cem")
+    ap.add_argument("--parts", default="state,pixels,cem", help="what to measure: any of state, pixels, cem, rows (default: the first three)")
     ap.add_argument("--out", type=Path, default=HERE / "vec_speed.csv")
     args = ap.parse_args()
     parts = set(args.parts.split(","))
-    if not parts <= {"state", "pixels", "cem"}:
-        raise SystemExit(f"--parts takes state, pixels and cem; got {args.parts!r}")
+    if not parts <= {"state", "pixels", "cem", "rows"}:
+        raise SystemExit(f"--parts takes state, pixels, cem and rows; got {args.parts!r}")
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import SubprocVecEnv
 
@@ -297,6 +311,21 @@ def main() -> None:
         record("cem-sim 2 threads", 2, c2, ratio, f"cem-sim 1 thread, {paired_of}", 1.7, time.perf_counter() - t0)
 
     ns = [int(x) for x in args.n.split(",")]
+    if "rows" in parts:
+        from stagegym.envs.vector import StageVectorEnv
+
+        per_env = per_env_tracked(env_id)
+        steps_cap = gym.spec(env_id).max_episode_steps
+        for n in ns:
+            t0 = time.perf_counter()
+            each, on_rows, ratio = paired(
+                lambda: Vector(lambda: StageVectorEnv(per_env, n, max_episode_steps=steps_cap), n),
+                lambda: Vector(lambda: gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point"), n),
+                args.steps,
+                K,
+            )
+            record("batched, tracked per env", n, each, 1.0, "batched, tracked per env", None, 0.0)
+            record("batched, tracked on rows", n, on_rows, ratio, f"batched, tracked per env, {paired_of}", None, time.perf_counter() - t0)
     for n in ns if "state" in parts else []:
         t0 = time.perf_counter()
         _, raw, ceiling = paired(lambda: RawPhysics(env_id, n, 1), lambda: RawPhysics(env_id, n, cores), args.steps, K)
