@@ -6,7 +6,7 @@ modules only at stage ends, so both are timed: frames below alpha, and every fra
 over ``K`` frames (a planner's candidates) per frame. Overhead = scoring time / env step time; the goal
 is under 30 %.
 
-Run: ``python benchmarks/boda_speed.py --model runs/boda/boda-PushBall-10.zip`` (``judgement.py`` fits it)
+Run: ``python benchmarks/boda_speed.py --model runs/boda/boda-PushBall_train_10-10.zip`` (``judgement.py`` fits it)
 -> ``benchmarks/boda_speed.csv`` and ``.md``.
 """
 
@@ -42,7 +42,7 @@ def best_of(fn, rounds: int, reps: int) -> float:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--model", type=Path, default=Path("runs/boda/boda-PushBall-10.zip"))
+    parser.add_argument("--model", type=Path, default=Path("runs/boda/boda-PushBall_train_10-10.zip"))
     parser.add_argument("--batch", type=int, nargs="+", default=[1, 16, 64])
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--rounds", type=int, default=3)

@@ -58,9 +58,10 @@ def variant_tag(config: BODAConfig) -> str:
     return ("_grip" if config.grip else "") + ("_proprio" if config.proprio else "")
 
 
-def fitted(task: str, train: Path, demos: int, config: BODAConfig, size: int = 64, cache: Path = CACHE) -> tuple[BODAReward, float]:
-    """BODA on the first ``demos`` experts of ``train`` and all its negatives (cached model file)."""
-    path = cache / f"boda-{task}-{demos}{suffix(size)}{variant_tag(config)}.zip"
+def fitted(task: str, train: Path, demos: int, config: BODAConfig, cache: Path = CACHE) -> tuple[BODAReward, float]:
+    """BODA on the first ``demos`` experts of ``train`` and all its negatives (cached model file, named by the
+    training set too: the same budget taken from another set has other negatives)."""
+    path = cache / f"boda-{train.stem}-{demos}{variant_tag(config)}.zip"
     if path.exists():
         return BODAReward.load(path), float("nan")
     ds = load(train)
@@ -91,7 +92,7 @@ def main() -> None:
         train, heldout = data(task, max(budgets), args.size, args.cache)
         held = load(heldout)
         for demos in budgets:
-            model, seconds = fitted(task, train, demos, BODAConfig(grip=args.grip, proprio=args.proprio), args.size, args.cache)
+            model, seconds = fitted(task, train, demos, BODAConfig(grip=args.grip, proprio=args.proprio), args.cache)
             overlap = {tuple(r) for r in model.train_seeds or []} & {tuple(r) for r in held.seed_ranges}
             if overlap:
                 raise SystemExit(f"held-out seeds overlap the training seeds {overlap}")

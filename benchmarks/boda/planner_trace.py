@@ -201,7 +201,7 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=HERE)
     args = parser.parse_args()
     torch.set_num_threads(1)
-    model_path = args.model or Path(f"runs/boda/boda-{args.task}-10.zip")
+    model_path = args.model or Path(f"runs/boda/boda-{args.task}_train_10-10.zip")  # judgement.py --demos 10
     data = args.data or Path(f"runs/boda/{args.task}_heldout.h5")
     if not model_path.exists():
         train = args.train or Path(f"runs/boda/{args.task}_train_10.h5")

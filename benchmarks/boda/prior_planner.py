@@ -2,7 +2,7 @@
 """BODA-guided planning around a behaviour clone (``cem-bc``): does staying near the demonstrated motion let
 the BODA reward guide CEM where open-loop CEM (Table I's ``cem-sim + boda``, no stage on any task) could not?
 
-Per task: BODA as ``judgement.py`` fits it (10 demonstrations + 24 negatives, seeds from 0; the cached model
+Per task: BODA as ``judgement.py`` fits it (``--demos`` demonstrations, default 10, + 24 negatives, seeds from 0; the cached model
 of ``runs/boda/``), a behaviour clone on 10 expert demonstrations (seeds from 100000, BC's own), and three
 methods on held-out seeds (``--seeds``, from 1000): the clone alone (``bc``), ``cem-bc`` on the BODA reward
 (no oracle: BODA's stage machine is the reward state, scored for every candidate from copies of it) and
@@ -68,11 +68,11 @@ def episode(task: str, method: str, seed: int, model, agent: CEMBCAgent) -> dict
             "boda_fails": len(log.fails)}  # fmt: skip
 
 
-def markdown(rows: list[dict], load: tuple[float, float], cfg, flags: str = "") -> str:
+def markdown(rows: list[dict], load: tuple[float, float], cfg, flags: str = "", demos: int = 10) -> str:
     lines = [
         "# BODA-guided CEM around a behaviour clone (`cem-bc`), held-out seeds",
         "",
-        f"Reproduce: `python benchmarks/boda/prior_planner.py{flags}`. BODA: 10 demonstrations + 24 negatives (seeds from 0"
+        f"Reproduce: `python benchmarks/boda/prior_planner.py{flags}`. BODA: {demos} demonstrations + 24 negatives (seeds from 0"
         + ("; its change module also reads the gripper's state terms, `grip=True`" if "--grip" in flags else "")
         + ("; its stage classifiers also read the arm's state, `proprio=True`" if "--proprio" in flags else "") + "); "
         f"the clone: 10 expert demonstrations (seeds from 100000); planner: population {cfg.population}, elites "
@@ -108,6 +108,7 @@ def main() -> None:
     parser.add_argument("--grip", action="store_true", help="BODA's change module also reads the gripper's state terms (BODAConfig.grip)")
     parser.add_argument("--proprio", action="store_true", help="BODA's stage classifiers also read the arm's own state terms (BODAConfig.proprio)")
     parser.add_argument("--cache", type=Path, default=Path("runs/boda"), help="judgement.py's data and models (default runs/boda)")
+    parser.add_argument("--demos", type=int, default=10, help="BODA's expert demonstrations, from judgement.py's training set of as many (default 10)")
     parser.add_argument("--out", type=Path, default=HERE)
     args = parser.parse_args()
     methods = [m for m in args.methods.split(",") if m]
@@ -115,14 +116,14 @@ def main() -> None:
         parser.error(f"--methods: unknown {sorted(set(methods) - set(METHODS))}; known: {', '.join(METHODS)}")
     torch.set_num_threads(1)
     config = BODAConfig(grip=args.grip, proprio=args.proprio)
-    tag = variant_tag(config)
+    tag = variant_tag(config) + ("" if args.demos == 10 else f"_d{args.demos}")
     out = args.out / f"prior_planner{tag}.jsonl"
     rows = [json.loads(line) for line in out.read_text().splitlines()] if out.exists() else []
     have = {(r["task"], r["method"], r["seed"]) for r in rows}
     load0 = os.getloadavg()[0]
     for task in args.tasks.split(","):
-        train, _ = data(task, 10, cache=args.cache)
-        model, _ = fitted(task, train, 10, config, cache=args.cache)
+        train, _ = data(task, args.demos, cache=args.cache)
+        model, _ = fitted(task, train, args.demos, config, cache=args.cache)
         seeds = range(*args.seeds)
         taken = [tuple(r) for r in model.train_seeds or []]
         if any(lo <= s <= hi for lo, hi in taken for s in seeds):
@@ -143,7 +144,8 @@ def main() -> None:
                       f"(false {row['boda_false_passes']}), fails {row['boda_fails']} ({time.perf_counter() - t0:.0f} s)", flush=True)  # fmt: skip
     flags = (" --grip" if args.grip else "") + (" --proprio" if args.proprio else "") + ("" if args.cache == Path("runs/boda") else f" --cache {args.cache}")
     flags += "" if methods == list(METHODS) else f" --methods {','.join(methods)}"
-    md = markdown(rows, (load0, os.getloadavg()[0]), replace(CEMBCAgent.default_config(), iterations=2), flags)
+    flags += "" if args.demos == 10 else f" --demos {args.demos}"
+    md = markdown(rows, (load0, os.getloadavg()[0]), replace(CEMBCAgent.default_config(), iterations=2), flags, args.demos)
     (args.out / f"prior_planner{tag}.md").write_text(md)
     print(md)
 
