@@ -108,6 +108,7 @@ def main() -> None:
     parser.add_argument("--grip", action="store_true", help="BODA's change module also reads the gripper's state terms (BODAConfig.grip)")
     parser.add_argument("--proprio", action="store_true", help="BODA's stage classifiers also read the arm's own state terms (BODAConfig.proprio)")
     parser.add_argument("--cache", type=Path, default=Path("runs/boda"), help="judgement.py's data and models (default runs/boda)")
+    parser.add_argument("--alpha", type=float, default=None, help="BODA's stage-classifier threshold at run time (default: the model's, 0.9)")
     parser.add_argument("--demos", type=int, default=10, help="BODA's expert demonstrations, from judgement.py's training set of as many (default 10)")
     parser.add_argument("--out", type=Path, default=HERE)
     args = parser.parse_args()
@@ -116,7 +117,7 @@ def main() -> None:
         parser.error(f"--methods: unknown {sorted(set(methods) - set(METHODS))}; known: {', '.join(METHODS)}")
     torch.set_num_threads(1)
     config = BODAConfig(grip=args.grip, proprio=args.proprio)
-    tag = variant_tag(config) + ("" if args.demos == 10 else f"_d{args.demos}")
+    tag = variant_tag(config) + ("" if args.demos == 10 else f"_d{args.demos}") + ("" if args.alpha is None else f"_a{args.alpha:g}")
     out = args.out / f"prior_planner{tag}.jsonl"
     rows = [json.loads(line) for line in out.read_text().splitlines()] if out.exists() else []
     have = {(r["task"], r["method"], r["seed"]) for r in rows}
@@ -124,6 +125,8 @@ def main() -> None:
     for task in args.tasks.split(","):
         train, _ = data(task, args.demos, cache=args.cache)
         model, _ = fitted(task, train, args.demos, config, cache=args.cache)
+        if args.alpha is not None:
+            model.with_options(alpha=args.alpha)
         seeds = range(*args.seeds)
         taken = [tuple(r) for r in model.train_seeds or []]
         if any(lo <= s <= hi for lo, hi in taken for s in seeds):
@@ -144,7 +147,7 @@ def main() -> None:
                       f"(false {row['boda_false_passes']}), fails {row['boda_fails']} ({time.perf_counter() - t0:.0f} s)", flush=True)  # fmt: skip
     flags = (" --grip" if args.grip else "") + (" --proprio" if args.proprio else "") + ("" if args.cache == Path("runs/boda") else f" --cache {args.cache}")
     flags += "" if methods == list(METHODS) else f" --methods {','.join(methods)}"
-    flags += "" if args.demos == 10 else f" --demos {args.demos}"
+    flags += ("" if args.demos == 10 else f" --demos {args.demos}") + ("" if args.alpha is None else f" --alpha {args.alpha:g}")
     md = markdown(rows, (load0, os.getloadavg()[0]), replace(CEMBCAgent.default_config(), iterations=2), flags, args.demos)
     (args.out / f"prior_planner{tag}.md").write_text(md)
     print(md)

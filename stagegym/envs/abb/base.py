@@ -244,7 +244,7 @@ class AbbDeskEnv(StageEnv):
             return False
         contact = d.contact
         m = d.site_xmat[self.arm.h.tcp]  # the closing axis: column 0 of the row-major tool rotation
-        return pinch(contact.geom, contact.frame, self._mask(geoms), self._pad_mask_left, self._pad_mask_right, m[0], m[3], m[6], 0.7)
+        return pinch(contact.geom, contact.frame, self._mask(geoms), self._pad_mask_left, self._pad_mask_right, m[0], m[3], m[6], K.PINCH_COS)
 
     def _on_desk(self, geoms: np.ndarray) -> bool:
         return self._touching(np.array([self._desk_id]), geoms)
