@@ -21,7 +21,7 @@ ratio to a figure of the same run, with the core count and the ``uptime`` load a
   against one env's; on free cores a step takes about the larger of the two, so ``one env / larger`` is
   an *estimate* of the batched ratio there, robust to neighbours (labelled as such, not a goal figure);
 * ``rows``: the batched env that tracks stages on the batch's rows (the default of the ABB tasks) against the
-  same build's per-env tracking (a subclass of the task that overrides a tracked hook with itself, so its
+  same build's per-env tracking (a subclass of the task that overrides its step tracking with itself, so its
   stepped ``MjData`` are copied out and tracked one by one): what the row tracking alone buys, N = 2 ... 16;
 * ``cem``: CEM-sim candidate steps/s (``CEMPlanner.plan`` on Push a Ball, default population 32) with
   ``CEMConfig.threads=2`` against ``threads=1`` (goal >= 1.7).
@@ -210,14 +210,23 @@ class Cem:
 
 
 def per_env_tracked(env_id: str) -> type:
-    """The task's env class with one stage hook overridden by itself: the same behaviour, but the batched hooks
-    no longer recognise their task's hooks and track each env on its copied-out ``MjData``."""
+    """The task's env class with its step tracking overridden by itself: the same behaviour, but the batched
+    hooks no longer recognise their task's hooks and track each env on its copied-out ``MjData``."""
     cls = gym.envs.registration.load_env_creator(gym.spec(env_id).entry_point)
 
-    def _stage_progress(self, stage: int) -> float:
-        return cls._stage_progress(self, stage)
+    def _track_step(self) -> tuple[int, bool]:
+        return cls._track_step(self)
 
-    return type(f"{cls.__name__}TrackedPerEnv", (cls,), {"_stage_progress": _stage_progress})
+    return type(f"{cls.__name__}TrackedPerEnv", (cls,), {"_track_step": _track_step})
+
+
+class Tracked(Vector):
+    """A batched env whose row tracking is as asked (``rows``), checked: a silent fallback would read as no gain."""
+
+    def __init__(self, make: Callable[[], object], n: int, rows: bool) -> None:
+        super().__init__(make, n)
+        if self.venv.unwrapped._row_tracking != rows:
+            raise SystemExit(f"--parts rows: the {'row-tracked' if rows else 'per-env'} batched env is not (row tracking: {not rows})")
 
 
 def paired(make_ref: Callable[[], Stepper], make_test: Callable[[], Stepper], steps: int, chunks: int) -> tuple[float, float, float]:
@@ -319,8 +328,8 @@ def main() -> None:
         for n in ns:
             t0 = time.perf_counter()
             each, on_rows, ratio = paired(
-                lambda: Vector(lambda: StageVectorEnv(per_env, n, max_episode_steps=steps_cap), n),
-                lambda: Vector(lambda: gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point"), n),
+                lambda: Tracked(lambda: StageVectorEnv(per_env, n, max_episode_steps=steps_cap), n, rows=False),
+                lambda: Tracked(lambda: gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point"), n, rows=True),
                 args.steps,
                 K,
             )

@@ -6,7 +6,7 @@ them at once through the same machinery as the batched vector env (``stagegym.en
 family's batched hooks for the controller, the physics of all twins in one persistent ``mujoco.batch``
 stepped on MuJoCo's own threads. Every twin ends each step exactly as a single env's ``simulate``
 would leave it (tests check states and scores bit for bit), so a planner can switch between the two
-freely. With ``simulate(..., sync=False)`` a family that tracks its stages on the batch's rows (Push a Ball, Tetris)
+freely. With ``simulate(..., sync=False)`` a family that tracks its stages on the batch's rows (the ABB tasks)
 leaves the twins' own ``MjData`` behind their rows (their stage and potential stay current) until
 :meth:`BatchedSim.sync`.
 """
@@ -138,7 +138,7 @@ class BatchedSim:
     :meth:`simulate` advances them by one control step each, like :meth:`StageEnv.simulate` (no
     observation). :attr:`envs` are the twins themselves, for their public readings (``potential``,
     ``stage``, and after a ``simulate(..., sync=False)`` only once :meth:`sync` ran: ``observe()``,
-    ``ground_truth()``). ``num_threads``: MuJoCo threads stepping them (0 or None: all CPUs).
+    ``ground_truth()``, ``get_state()``). ``num_threads``: MuJoCo threads stepping them (0 or None: all CPUs).
     """
 
     def __init__(self, env: StageEnv, count: int, *, num_threads: int | None = None, **overrides) -> None:
@@ -183,10 +183,10 @@ class BatchedSim:
         the action box); returns per twin the stage completed (-1 if none), whether the physics diverged
         and whether the task is now complete.
 
-        ``sync=False``: a family whose batched hooks track the stages on the batch's rows (Push a Ball, Tetris) then
+        ``sync=False``: a family whose batched hooks track the stages on the batch's rows (the ABB tasks) then
         leaves the twins' own ``MjData`` behind, which saves a copy of each per step; their ``stage`` and
-        ``potential`` stay current, but what reads their physics (``observe()``, ``ground_truth()``, a
-        reward of the twin) must call :meth:`sync` first. Other families copy every step either way."""
+        ``potential`` stay current, but what reads their physics (``observe()``, ``ground_truth()``,
+        ``get_state()``, a reward of the twin) must call :meth:`sync` first. Other families copy every step either way."""
         if self.closed:
             raise RuntimeError("BatchedSim is closed.")
         ids = np.arange(len(self.envs)) if ids is None else np.asarray(ids)

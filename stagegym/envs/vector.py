@@ -21,7 +21,7 @@ run on an env that holds exactly the single env's ``MjData`` (with row tracking,
 is read); a family may add vectorised hooks
 (:class:`BatchedHooks`, returned by its ``_batched_hooks``) for the controller and the state observation,
 which must give the same bits (the ABB family's do), and for the stage tracking on the batch's rows
-(``BatchedHooks.tracks``: Push a Ball's and Tetris's): then a step copies no env's ``MjData`` back out of the batch, and
+(``BatchedHooks.tracks``: the three ABB tasks'): then a step copies no env's ``MjData`` back out of the batch, and
 reading the envs (``envs``, ``call``, ``get_attr``, ``set_attr``, ``render``) first copies out those behind.
 """
 

@@ -154,3 +154,51 @@ def test_a_candidate_that_diverges_again_after_set_state_is_caught_each_time():
         sim.close()
     assert single == [True, True, True]
     assert batched == [[True, False]] * 3
+
+
+@pytest.mark.parametrize("env_id", ["stagegym/Tetris-v0", "stagegym/KitAssembly-v0"])
+def test_twins_from_a_latched_root_track_the_last_stage_on_the_rows(env_id):
+    """Tetris's and Kit Assembly's twins start from a state mid-way through the last stage, with the set-down latch
+    set (the expert has just set the object down), and run on the batch's rows (``sync=False``): the expert's own
+    continuation completes the task and random actions do not, stage and potential equal a single env's at every
+    step, and after ``sync()`` the whole state (latch included) is the single env's."""
+    env = gym.make(env_id, reward_type="dense").unwrapped
+    obs, _ = env.reset(seed=3)
+    expert = env.expert(seed=3)
+    actions, root = [], None
+    for _ in range(400):
+        action = expert.act(obs)
+        if root is not None:
+            actions.append(action)
+        obs, _, term, trunc, _ = env.step(action)
+        if root is None and env._placed:
+            root = env.get_state()
+        if term or trunc:
+            break
+    assert root is not None and env.stage == env.task.num_stages and len(actions) >= 3
+    steps = len(actions)
+    acts = np.zeros((steps, 2, 5))
+    acts[:, 0] = actions
+    acts[:, 1] = np.random.default_rng(4).uniform(-1, 1, (steps, 5))
+    sim = BatchedSim(env, 2, num_threads=2)
+    twin = env.copy()
+    try:
+        assert sim._shards.fused and all(h.tracks for h in sim._shards.hooks)  # on the rows
+        sim.set_state(root)
+        for i in range(2):
+            twin.set_state(root)
+            assert twin._placed
+            done = False
+            for t in range(steps):
+                if done:
+                    break
+                expected = twin.simulate(acts[t, i])
+                got = sim.simulate(acts[t, i : i + 1], np.array([i]), sync=False)
+                assert (got[0][0], got[1][0], got[2][0]) == tuple(expected)
+                assert (sim.envs[i].stage, sim.envs[i].potential) == (twin.stage, twin.potential)
+                done = bool(expected[2] or expected[1])
+            assert (twin.stage == twin.task.num_stages) == (i == 0)
+            sim.sync(np.array([i]))
+            np.testing.assert_array_equal(sim.envs[i].get_state(), twin.get_state())
+    finally:
+        sim.close()

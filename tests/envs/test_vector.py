@@ -440,31 +440,44 @@ def test_row_tracked_tasks_step_on_the_rows_and_bring_the_envs_up_to_date_when_r
         ref.close()
 
 
-def test_subclass_overriding_a_tracked_hook_is_tracked_per_env():
-    """An ABB task's subclass with its own stage check (or, for the tasks that grasp, its own grasp check) is not
-    row-tracked: its own code runs on copied envs."""
-    from stagegym.envs.abb.batched import PushBatchedHooks, SensorTrackedHooks
-    from stagegym.envs.abb.kit_assembly import KitAssemblyEnv
-    from stagegym.envs.abb.tetris import TetrisEnv
+@pytest.mark.parametrize("env_id", ABB_IDS)
+def test_a_subclass_with_hooks_of_its_own_is_stepped_with_them(env_id):
+    """A subclass of an ABB task with its own task observation terms, stage check and shaping is not tracked on the
+    batch's rows: the batched env runs its own hooks on copied envs and gives what single envs give (observations,
+    rewards, stages), not what the task's kernels would."""
+    base = gym.envs.registration.load_env_creator(gym.spec(env_id).entry_point)
 
-    class Stricter(PushBallEnv):
+    class Own(base):
+        def _task_obs_into(self, out: np.ndarray) -> None:
+            out[:] = 0.25
+
         def _stage_predicate(self, stage: int) -> bool:
-            return False
+            return stage == 0 and self.elapsed_steps >= 3
 
-    class NoGrasp(TetrisEnv):
-        def _pinch(self, geoms: np.ndarray) -> bool:
-            return False
+        def _stage_progress(self, stage: int) -> float:
+            return 0.5 * stage + 0.01 * self.elapsed_steps
 
-    assert PushBatchedHooks([PushBallEnv() for _ in range(2)]).tracks
-    assert not PushBatchedHooks([Stricter() for _ in range(2)]).tracks
-    class LaterLatch(KitAssemblyEnv):
-        def _after_physics(self) -> None:
-            pass
-
-    assert SensorTrackedHooks([TetrisEnv() for _ in range(2)]).tracks
-    assert not SensorTrackedHooks([NoGrasp() for _ in range(2)]).tracks
-    assert SensorTrackedHooks([KitAssemblyEnv() for _ in range(2)]).tracks
-    assert not SensorTrackedHooks([LaterLatch() for _ in range(2)]).tracks
+    assert not base._batched_hooks()([Own() for _ in range(2)]).tracks
+    venv = StageVectorEnv(Own, 4, max_episode_steps=50, num_threads=2, reward_type="dense")
+    singles = [Own(reward_type="dense") for _ in range(4)]
+    try:
+        assert not venv._row_tracking
+        obs_b, _ = venv.reset(seed=8)
+        obs_r = np.stack([e.reset(seed=8 + i)[0] for i, e in enumerate(singles)])
+        np.testing.assert_array_equal(obs_b, obs_r)
+        rng = np.random.default_rng(0)
+        for _ in range(6):
+            acts = rng.uniform(-1, 1, (4, 5)).astype(np.float32)
+            obs_b, rew_b, _, _, info_b = venv.step(acts)
+            outs = [e.step(a) for e, a in zip(singles, acts)]
+            np.testing.assert_array_equal(obs_b, np.stack([o[0] for o in outs]))
+            np.testing.assert_array_equal(rew_b, np.array([o[1] for o in outs]))
+            assert info_b["stage"].tolist() == [o[4]["stage"] for o in outs]
+        proprio = singles[0].proprio_dim
+        assert (obs_b[:, proprio:] == 0.25).all() and (info_b["stage"] == 1).all()  # the subclass's own terms and check
+        assert singles[0].potential == pytest.approx((1 + 0.5 + 0.01 * 6) / singles[0].task.num_stages)  # and shaping
+    finally:
+        venv.close()
 
 
 def os_threads() -> int:

@@ -52,10 +52,12 @@ def wrap_angle(a: float, period: float = 2 * np.pi) -> float:
     return float((a + period / 2) % period - period / 2)
 
 
-#: contacts each pad's contact sensor holds (with their normals). A pad touches at most a few boxes of an object,
-#: and MuJoCo's box-box collider makes at most 8 contacts a pair; the most seen on one pad was 8 (Tetris, 10,150 steps
-#: of experts, mistake modes, noisy experts and random actions) and 6 (Kit Assembly, 10,373 steps)
-PAD_SLOTS = 16
+#: contacts each pad's contact sensor holds (with their normals): MuJoCo's box-box collider makes at most 8 contacts a
+#: pair of boxes, and a pad reaches at most four boxes of an object at once (the T's four cells; the tray's tab, two
+#: walls and floor), so 32 hold them all; the most seen on one pad was 8 (Tetris, 10,150 steps of experts, mistake
+#: modes, noisy experts and random actions) and 6 (Kit Assembly, 10,373 steps). A contact past the slots would be
+#: missed by the pinch check (tests assert that none was)
+PAD_SLOTS = 32
 _FOUND, _NORMAL = 1 << int(mujoco.mjtConDataField.mjCONDATA_FOUND), 1 << int(mujoco.mjtConDataField.mjCONDATA_NORMAL)
 
 
@@ -229,7 +231,8 @@ class AbbDeskEnv(StageEnv):
 
         Both pads must touch the object with contact normals along the closing axis, so resting
         the open jaws on top of an object, or pushing it with one finger, is not a grasp.
-        Memoised per physics state: stage checks and shaping ask the same question each step.
+        Memoised per physics state. (The stage checks of Tetris and Kit Assembly run the same test in
+        their kernels, on contact sensors; this is the scripted experts' and the tests' way to ask.)
         """
         tick, memo_geoms, hit = self._grasp_memo
         if tick == self._tick and memo_geoms is geoms:  # the same array object, asked again this state
@@ -303,6 +306,8 @@ class SensorStageEnv(AbbDeskEnv):
         the object's geom array."""
         d = self.data
         self._stage_ids, self._stage_consts, self._pinch_sensors = ids, consts, pinches
+        #: a subclass with its own shaping gets the potential from it (StageEnv's), not from the kernel
+        self._own_progress = type(self)._stage_progress is not SensorStageEnv._stage_progress
         self._stage_rows = tuple(getattr(d, f)[None] for f in self.STAGE_FIELDS)
         self._task_obs_args = (*(getattr(d, f)[None] for f in self.TASK_OBS_FIELDS), ids)
         self._task_out_rows, self._row0 = self._task_out[None], np.zeros(1, dtype=np.int64)
@@ -362,4 +367,6 @@ class SensorStageEnv(AbbDeskEnv):
         return K.sensor_progress(self.sensor_kind, stage, 0, *self._stage_args)
 
     def _compute_potential(self) -> float:
+        if self._own_progress:
+            return super()._compute_potential()
         return K.sensor_potential(self.sensor_kind, self._stage, self._num_stages, 0, *self._stage_args)

@@ -84,7 +84,9 @@ class RowTrackedHooks(AbbBatchedHooks, ABC):
 
     #: the env hooks whose work :meth:`track` and :meth:`task_obs` do; a subclass of the env that overrides one
     #: of them is tracked per env instead (each env copied out after every step)
-    _TRACKED_HOOKS: tuple[str, ...] = ("_after_physics", "_physics_diverged", "_stage_predicate", "_stage_progress", "_compute_potential", "_task_obs_into", "_info")
+    _TRACKED_HOOKS: tuple[str, ...] = (
+        "_track_step", "_after_physics", "_physics_diverged", "_stage_predicate", "_stage_progress", "_compute_potential", "_task_obs_into", "_info",
+    )  # fmt: skip
     task_width = 0
 
     @staticmethod
@@ -115,6 +117,16 @@ class RowTrackedHooks(AbbBatchedHooks, ABC):
     @abstractmethod
     def track_rows(self, rows, stage, seen, completed, unstable, potential) -> None:
         """The task's tracking kernel over the batch's ``rows`` (see ``kernels.push_track``)."""
+
+    @abstractmethod
+    def task_obs_rows(self, ids: np.ndarray, out: np.ndarray) -> None:
+        """The task's observation kernel over the batch's rows of the envs ``ids``."""
+
+    def task_obs(self, ids: np.ndarray, out: np.ndarray) -> None:
+        if self.tracks:
+            self.task_obs_rows(ids, out)
+        else:  # a subclass with hooks of its own: each env's own terms, from its copied-out MjData
+            super().task_obs(ids, out)
 
     def track(self, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         envs, local = self.envs, ids.tolist()
@@ -153,7 +165,7 @@ class PushBatchedHooks(RowTrackedHooks):
         super().__init__(envs)
         self._push_ids, self._push_consts = envs[0]._push_ids, envs[0]._push_consts
 
-    def task_obs(self, ids: np.ndarray, out: np.ndarray) -> None:
+    def task_obs_rows(self, ids: np.ndarray, out: np.ndarray) -> None:
         """Ball position and velocity, target and the ball's start (``PushBallEnv._task_obs``) from the rows."""
         push_task_obs(ids.astype(np.int64, copy=False), out, self._qvel, self._xpos, self._mocap, self._task, self._push_ids)
 
@@ -171,7 +183,6 @@ class SensorTrackedHooks(RowTrackedHooks):
     on the batch's rows (``kernels.sensor_track``, ``kernels.sensor_task_obs``)."""
 
     task_width = 1  # the set-down latch
-    _TRACKED_HOOKS = (*RowTrackedHooks._TRACKED_HOOKS, "_pinch", "_grasped")
 
     @staticmethod
     def family() -> type:
@@ -193,7 +204,7 @@ class SensorTrackedHooks(RowTrackedHooks):
         super().close()
         self._xquat = self._xmat = self._mocap_quat = self._sensordata = None
 
-    def task_obs(self, ids: np.ndarray, out: np.ndarray) -> None:
+    def task_obs_rows(self, ids: np.ndarray, out: np.ndarray) -> None:
         rows = ids.astype(np.int64, copy=False)
         sensor_task_obs(self._kind, rows, out, self._qvel, self._xpos, self._xquat, self._mocap, self._mocap_quat, self._ids)
 

@@ -1,6 +1,6 @@
 """Compiled per-step kernels of the ABB arm: the controller (tool target, IK, clips, jaw) and the arm's
-observation terms, for one env or the rows of a batch; and the stage terms of Push a Ball and Tetris (predicate,
-shaping, potential, task observation, the whole stage tracking of a step), likewise.
+observation terms, for one env or the rows of a batch; and the stage terms of Push a Ball, Tetris and Kit Assembly
+(predicate, shaping, potential, task observation, the whole stage tracking of a step), likewise.
 
 Why compiled (numba): a control step's physics is 250-450 us and the Python around it was 60-100 us,
 spread over dozens of 1-3 us numpy and MuJoCo calls on 3- to 7-vectors; one call of a loop compiled to
@@ -378,7 +378,8 @@ def push_track(rows, stage, seen, num_stages, warning, kinds, qpos, qvel, xpos, 
 # The stage predicate, shaping, set-down latch and task observation of Tetris, for one env or the rows of a
 # batch (as Push a Ball's above). The grasp and touch checks read three contact sensors of the model (each
 # pad against the block, with the contact normals; the desk against the block) instead of MuJoCo's contact
-# list, which a ``mujoco.batch`` does not bind: the sensors hold the same contacts (see ``TetrisEnv``).
+# list, which a ``mujoco.batch`` does not bind: the sensors hold the same contacts (``base.add_contact_sensor``; tests
+# compare the two at every step of experts, mistakes and random actions).
 #: slots of ``ids``: block body, its first dof, target mocap, tool site, the sensors' addresses in
 #: ``sensordata`` (left pad, right pad, desk) and the contacts each pad sensor holds
 T_BLOCK, T_BLOCK_DOF, T_TARGET, T_TCP, T_LEFT, T_RIGHT, T_DESK, T_SLOTS = range(8)

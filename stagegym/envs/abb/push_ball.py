@@ -105,6 +105,8 @@ class PushBallEnv(AbbDeskEnv):
         self._stage_rows = (d.qpos[None], d.qvel[None], d.xpos[None], d.mocap_pos[None], d.site_xpos[None])
         self._task_out_rows, self._row0 = self._task_out[None], np.zeros(1, dtype=np.int64)
         self.use_task_row(np.zeros((1, 7)))
+        #: a subclass with its own shaping gets the potential from it (StageEnv's), not from the kernel
+        self._own_progress = type(self)._stage_progress is not PushBallEnv._stage_progress
 
     def use_task_row(self, row: np.ndarray) -> None:
         """Keep the episode's constants (the ball's start, the push line and the start pose: ``kernels.P_SX``..)
@@ -190,6 +192,8 @@ class PushBallEnv(AbbDeskEnv):
         return K.push_progress(stage, 0, *self._stage_args)
 
     def _compute_potential(self) -> float:
+        if self._own_progress:
+            return super()._compute_potential()
         return K.push_potential(self._stage, self._num_stages, 0, *self._stage_args)
 
     class Expert(ScriptedExpert):
