@@ -54,8 +54,9 @@ def data(task: str, demos_max: int, size: int = 64, cache: Path = CACHE) -> tupl
 
 
 def variant_tag(config: BODAConfig) -> str:
-    """The name suffix of a model fitted with the state options (``_grip``, ``_proprio``, both)."""
-    return ("_grip" if config.grip else "") + ("_proprio" if config.proprio else "")
+    """The name suffix of a model fitted with the state options (``_grip``, ``_proprio``, both) and with per-stage
+    thresholds (``_st``)."""
+    return ("_grip" if config.grip else "") + ("_proprio" if config.proprio else "") + ("_st" if config.stage_thresholds else "")
 
 
 def fitted(task: str, train: Path, demos: int, config: BODAConfig, cache: Path = CACHE) -> tuple[BODAReward, float]:
@@ -82,6 +83,7 @@ def main() -> None:
     parser.add_argument("--size", type=int, default=64, help="image size of both sets (default 64, the envs' default)")
     parser.add_argument("--grip", action="store_true", help="the change module also reads the gripper's state terms (BODAConfig.grip)")
     parser.add_argument("--proprio", action="store_true", help="the stage classifiers also read the arm's own state terms (BODAConfig.proprio)")
+    parser.add_argument("--stage-thresholds", action="store_true", help="the change module's threshold per stage (BODAConfig.stage_thresholds)")
     parser.add_argument("--cache", type=Path, default=CACHE, help="where data and models are kept (default runs/boda)")
     parser.add_argument("--out", type=Path, default=HERE)
     args = parser.parse_args()
@@ -92,7 +94,7 @@ def main() -> None:
         train, heldout = data(task, max(budgets), args.size, args.cache)
         held = load(heldout)
         for demos in budgets:
-            model, seconds = fitted(task, train, demos, BODAConfig(grip=args.grip, proprio=args.proprio), args.cache)
+            model, seconds = fitted(task, train, demos, BODAConfig(grip=args.grip, proprio=args.proprio, stage_thresholds=args.stage_thresholds), args.cache)
             overlap = {tuple(r) for r in model.train_seeds or []} & {tuple(r) for r in held.seed_ranges}
             if overlap:
                 raise SystemExit(f"held-out seeds overlap the training seeds {overlap}")
@@ -101,7 +103,7 @@ def main() -> None:
             fits.append({"task": task, "demos": demos, "fit_seconds": seconds, **{f"{k}_seconds": v for k, v in model.fit_seconds.items()}})
             print(task, demos, f"fit {seconds:.0f} s", flush=True)
     args.out.mkdir(parents=True, exist_ok=True)
-    tag = suffix(args.size) + variant_tag(BODAConfig(grip=args.grip, proprio=args.proprio))
+    tag = suffix(args.size) + variant_tag(BODAConfig(grip=args.grip, proprio=args.proprio, stage_thresholds=args.stage_thresholds))
     with (args.out / f"judgement{tag}.jsonl").open("w") as f:
         for r in rows:
             f.write(json.dumps(r) + "\n")
@@ -113,10 +115,12 @@ def main() -> None:
         "",
         f"Reproduce: `python benchmarks/boda/judgement.py --tasks {args.tasks} --demos {args.demos}"
         + ("" if args.size == 64 else f" --size {args.size}") + (" --grip" if args.grip else "") + (" --proprio" if args.proprio else "")
+        + (" --stage-thresholds" if args.stage_thresholds else "")
         + ("" if args.cache == Path("runs/boda") else f" --cache {args.cache}")
         + f"` ({args.threads} torch threads; {args.size}x{args.size} frames"
         + ("; the change module also reads the gripper's state terms" if args.grip else "")
-        + ("; the stage classifiers also read the arm's state" if args.proprio else "") + ").",
+        + ("; the stage classifiers also read the arm's state" if args.proprio else "")
+        + ("; the change module's threshold per stage" if args.stage_thresholds else "") + ").",
         f"Training: N expert demonstrations + {NEGATIVES} negatives (the experts' mistake modes and random actions, in turn), seeds from 0;",
         f"held-out: {HELDOUT} experts + {HELDOUT_NEGATIVES} negatives from seed 100000. Truth: the simulator's `stages_done` at the queried frame.",
         "Groups: `overall` (every query), per stage, and `hard: <mode>` (the mode's queries with the expert queries of the same stages).",

@@ -18,7 +18,7 @@ from stagegym.data import collect, load
 from stagegym.wrappers.base import LearnedReward, available_rewards, make_reward
 from stagegym.wrappers.boda import BODAConfig, BODAReward, BODAWrapper, make_boda
 from stagegym.wrappers.boda import machine
-from stagegym.wrappers.boda.modules import calibrate
+from stagegym.wrappers.boda.modules import calibrate, calibrate_per_stage
 from stagegym.wrappers.boda.samples import build_queries, median_stage_lengths
 from stagegym.wrappers.model_file import ModelFileError
 from tests.wrappers.test_stage_terminal import ScrambleInfo
@@ -118,6 +118,14 @@ def test_calibrate_takes_the_middle_of_the_best_range():
     assert calibrate(np.array([0.1, 0.2, 0.8, 0.9]), np.array([0, 0, 1, 1], bool), higher_is_match=True) == pytest.approx(0.5)
     # distances: small is a match
     assert calibrate(np.array([0.1, 0.2, 0.8, 0.9]), np.array([1, 1, 0, 0], bool), higher_is_match=False) == pytest.approx(0.5)
+
+
+def test_calibrate_per_stage_takes_each_stages_own_best_range():
+    # stage 0 separates at 0.5, stage 1 only above 0.85; stage 2 has positives only, stage 3 no queries: pooled
+    score = np.array([0.1, 0.2, 0.8, 0.9, 0.7, 0.8, 0.9, 0.95, 0.6, 0.7])
+    label = np.array([0, 0, 1, 1, 0, 0, 1, 1, 1, 1], bool)
+    stage = np.array([0, 0, 0, 0, 1, 1, 1, 1, 2, 2])
+    np.testing.assert_allclose(calibrate_per_stage(score, label, stage, 4, pooled=0.4), [0.5, 0.85, 0.4, 0.4])
 
 
 # ------------------------------------------------------------------ the model
@@ -267,6 +275,35 @@ def test_grip_model_reads_the_gripper_terms_and_keeps_them_in_its_file(ds, tmp_p
     rewards, infos = _run(env, ds[0], steps=5)
     assert len(rewards) == 5 and np.isfinite(rewards).all() and infos[-1]["boda"] in ("pass", "fail", "none")
     assert again.with_options(alpha=0.5).config.grip  # a run-time option leaves what was learned alone
+
+
+def test_stage_thresholds_judge_each_stage_by_its_own_and_keep_them_in_the_file(ds, tmp_path):
+    """stage_thresholds=True: the change module keeps one threshold per stage, calibrated on that stage's
+    calibration queries, and judges each query by its stage's; the same network as without the option (the fit is
+    the same up to the thresholds); the file keeps them, and a file whose count does not fit is refused."""
+    plain = BODAReward(BODAConfig(**TINY)).fit(ds)
+    m = BODAReward(BODAConfig(**TINY, stage_thresholds=True)).fit(ds)
+    per = m.change.stage_threshold
+    assert per.shape == (3,) and np.isfinite(per).all() and plain.change.stage_threshold is None
+    assert m.change.threshold == plain.change.threshold  # the pooled one, as without the option
+    q = m.queries(ds)
+    start, end = q.frames[q.start], q.frames[q.end]
+    p = m.change.probability(start, end, q.stage)
+    np.testing.assert_array_equal(p, plain.change.probability(start, end, q.stage))
+    np.testing.assert_array_equal(m.change.judge(start, end, q.stage), p > per[q.stage])
+    path = tmp_path / "st.zip"
+    m.save(path)
+    again = BODAReward.load(path)
+    np.testing.assert_array_equal(again.change.stage_threshold, per)
+    with zipfile.ZipFile(path) as z:
+        doc, blob = json.loads(z.read("model.json")), z.read("arrays.safetensors")
+    doc["change_stage_thresholds"] = doc["change_stage_thresholds"][:2]
+    bad = tmp_path / "st_bad.zip"
+    with zipfile.ZipFile(bad, "w") as z:
+        z.writestr("model.json", json.dumps(doc))
+        z.writestr("arrays.safetensors", blob)
+    with pytest.raises(ModelFileError, match="change_stage_thresholds"):
+        BODAReward.load(bad)
 
 
 def test_proprio_classifiers_read_the_arms_state_and_keep_its_scaling_in_the_file(ds, tmp_path):

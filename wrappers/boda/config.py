@@ -59,6 +59,12 @@ class BODAConfig:
         classifier_steps, action_steps, change_steps: optimiser steps of each network; batch, lr.
         calibration: share of each episode kind kept out of training to calibrate the two modules'
             thresholds on (0: calibrate on the training episodes).
+        stage_thresholds: the environment-change module gets one threshold per stage, each calibrated on
+            that stage's calibration queries (a stage without both kinds of them keeps the pooled one),
+            instead of one for all stages. Off by default. With ``grip`` it lifts Tetris's judgement at
+            50 demonstrations from F1 91.9 to 97.7 (``benchmarks/boda/README.md``): the comparator's
+            probabilities sit at different heights per stage, and one threshold for all let `catch`
+            pass jaws that closed short of the block.
         classifier_target: what ``C_s`` learns: ``progress`` (default): the progress through stage ``s``,
             0 at its start to 1 at its end (and after), a soft label for an unweighted BCE, so that the
             planner's reward rises as the robot nears the stage end (how often ``C_s`` reaches alpha at the
@@ -90,6 +96,7 @@ class BODAConfig:
     action_steps: int = 500
     change_steps: int = 600
     calibration: float = 0.25
+    stage_thresholds: bool = False
     classifier_target: str = "progress"
     batch: int = 64
     lr: float = 2e-3

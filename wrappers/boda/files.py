@@ -44,6 +44,8 @@ class BODADocument:
     grip_terms: list[int] = field(default_factory=list)
     #: the arm's leading state terms the stage classifiers read (``config.proprio``); 0 for files before the option
     proprio_dim: int = 0
+    #: the change module's threshold per stage (``config.stage_thresholds``); empty for files before the option
+    change_stage_thresholds: list[float] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         if not 1 <= len(self.stage_names) <= 64:
@@ -56,6 +58,12 @@ class BODADocument:
             raise ValueError("the thresholds must be finite")
         if bool(self.grip_terms) != bool(self.config.grip) or not all(0 <= t < 4096 for t in self.grip_terms):
             raise ValueError(f"grip_terms={self.grip_terms} do not fit config.grip={self.config.grip} (state terms 0-4095, some iff grip)")
+        per_stage = self.change_stage_thresholds
+        if bool(per_stage) != bool(self.config.stage_thresholds) or (per_stage and len(per_stage) != len(self.stage_names)):
+            raise ValueError(f"change_stage_thresholds ({len(per_stage)}) do not fit config.stage_thresholds={self.config.stage_thresholds} "
+                             f"(one per stage, {len(self.stage_names)}, iff stage_thresholds)")  # fmt: skip
+        if not np.isfinite(np.asarray(per_stage, dtype=np.float64)).all():
+            raise ValueError("the thresholds must be finite")
         if (self.proprio_dim > 0) != bool(self.config.proprio) or not 0 <= self.proprio_dim <= 256:
             raise ValueError(f"proprio_dim={self.proprio_dim} does not fit config.proprio={self.config.proprio} (0 to 256, > 0 iff proprio)")
 
@@ -68,7 +76,7 @@ def save_model(model: BODAReward, path: str | Path) -> None:
     doc = BODADocument(
         MODEL_FORMAT, MODEL_VERSION, model.config, fitted, list(model.stage_names), model.seeds,
         float(action.threshold), float(change.threshold), int(change.top), int(action.prototypes.shape[0]), list(model.grip_terms),
-        int(model.proprio_dim),
+        int(model.proprio_dim), [] if change.stage_threshold is None else [float(t) for t in change.stage_threshold],
     )  # fmt: skip
     arrays = {
         **weights(classifiers.net, "classifiers."), **weights(action.net, "action."), **weights(change.net, "change."),
@@ -121,7 +129,8 @@ def load_model(cls: type[BODAReward], path: str | Path) -> BODAReward:
     model = cls(doc.config)
     model.classifiers = StageClassifiers(nets["classifiers."])
     model.action = ActionModule(nets["action."], arrays["action_prototypes"], doc.action_threshold)
-    model.change = ChangeModule(nets["change."], arrays["change_prototypes"], doc.change_threshold, doc.crop_top_row)
+    per_stage = np.asarray(doc.change_stage_thresholds, dtype=np.float64) if doc.change_stage_thresholds else None
+    model.change = ChangeModule(nets["change."], arrays["change_prototypes"], doc.change_threshold, doc.crop_top_row, per_stage)
     model.fitted_on, model.stage_names, model.seeds = doc.fitted_on, list(doc.stage_names), doc.train_seeds
     model.grip_terms, model.proprio_dim = list(doc.grip_terms), int(doc.proprio_dim)
     return model

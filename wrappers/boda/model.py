@@ -184,8 +184,9 @@ class BODAReward(RewardModel):
             self.action, self.losses["action"] = ActionModule.fit(inst, queries, calib, dim=cfg.dim, margin=cfg.margin, steps=cfg.action_steps, **common)
             t2 = time.perf_counter()
             self.change, self.losses["change"] = ChangeModule.fit(
-                inst, queries, calib, dim=cfg.dim, margin=cfg.margin, crop_top=cfg.crop_top, steps=cfg.change_steps, **common
-            )
+                inst, queries, calib, dim=cfg.dim, margin=cfg.margin, crop_top=cfg.crop_top, steps=cfg.change_steps,
+                per_stage=cfg.stage_thresholds, **common,
+            )  # fmt: skip
             t3 = time.perf_counter()
         self.fit_seconds = {"classifiers": t1 - t0, "action": t2 - t1, "change": t3 - t2}
         self.fitted_on = FittedOn(meta.env_id, int(meta.width), int(meta.height), meta.camera)

@@ -11,7 +11,8 @@ training set grew):
   (instructions differ in where the objects are) is below ``threshold``;
 * environment change: the comparator's mean probability over the stage's instruction changes that
   they show the same change as the observed one is above ``threshold`` (with ``grip``, a change is the
-  workspace crops and the gripper's state terms at the stage's start and end).
+  workspace crops and the gripper's state terms at the stage's start and end; with ``stage_thresholds``,
+  above the stage's own threshold).
 """
 
 from __future__ import annotations
@@ -38,6 +39,18 @@ def calibrate(score: np.ndarray, label: np.ndarray, higher_is_match: bool) -> fl
     best = np.flatnonzero(f1 >= f1.max() - 1e-9)
     t = float((mids[best[0]] + mids[best[-1]]) / 2)
     return t if higher_is_match else -t
+
+
+def calibrate_per_stage(score: np.ndarray, label: np.ndarray, stage: np.ndarray, stages: int, pooled: float) -> np.ndarray:
+    """One :func:`calibrate` threshold per stage (higher scores match) from that stage's queries; a stage whose
+    queries are all of one label, or that has none, keeps ``pooled``."""
+    label, stage = np.asarray(label, bool), np.asarray(stage)
+    out = np.full(stages, float(pooled))
+    for s in range(stages):
+        mine = stage == s
+        if label[mine].any() and not label[mine].all():
+            out[s] = calibrate(np.asarray(score)[mine], label[mine], higher_is_match=True)
+    return out
 
 
 def f1_score(truth: np.ndarray, pred: np.ndarray) -> float:
@@ -162,6 +175,8 @@ class ChangeModule:
     prototypes: np.ndarray  # (M, S, dim) float32
     threshold: float
     top: int  # first image row of the workspace crop
+    #: one threshold per stage (``BODAConfig.stage_thresholds``), or None: ``threshold`` for all
+    stage_threshold: np.ndarray | None = None
 
     def crop(self, frames: np.ndarray) -> torch.Tensor:
         return to_tensor(np.asarray(frames)[:, self.top :])
@@ -175,7 +190,7 @@ class ChangeModule:
 
     @classmethod
     def fit(cls, inst: Instructions, q: Queries, calib: Queries, *, dim: int, margin: float, crop_top: float, steps: int, batch: int,
-            lr: float, seed: int, max_seconds: float | None) -> tuple[ChangeModule, list[float]]:  # fmt: skip
+            lr: float, seed: int, max_seconds: float | None, per_stage: bool = False) -> tuple[ChangeModule, list[float]]:  # fmt: skip
         """Pairs (an instruction change of stage ``s``, an observed change): BCE on the comparator and the
         contrastive loss on the two change embeddings; a match when the observed change is that stage's
         (its ``change_label``), a mismatch for another stage's instruction change or a query labelled no.
@@ -219,6 +234,8 @@ class ChangeModule:
         p = module.probability(calib.frames[calib.start], calib.frames[calib.end], calib.stage,
                                None if cg is None else cg[calib.start], None if cg is None else cg[calib.end])  # fmt: skip
         module.threshold = calibrate(p, calib.change_label, higher_is_match=True)
+        if per_stage:
+            module.stage_threshold = calibrate_per_stage(p, calib.change_label, calib.stage, s_count, module.threshold)
         return module, losses
 
     def probability(self, start: np.ndarray, end: np.ndarray, stage: np.ndarray, start_grip: np.ndarray | None = None,
@@ -237,4 +254,5 @@ class ChangeModule:
 
     def judge(self, start: np.ndarray, end: np.ndarray, stage: np.ndarray, start_grip: np.ndarray | None = None,
               end_grip: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
-        return self.probability(start, end, stage, start_grip, end_grip) > self.threshold
+        threshold = self.threshold if self.stage_threshold is None else self.stage_threshold[np.asarray(stage)]
+        return self.probability(start, end, stage, start_grip, end_grip) > threshold
