@@ -74,6 +74,7 @@ def markdown(rows: list[dict], load: tuple[float, float], cfg, flags: str = "", 
         "",
         f"Reproduce: `python benchmarks/boda/prior_planner.py{flags}`. BODA: {demos} demonstrations + 24 negatives (seeds from 0"
         + ("; its change module also reads the gripper's state terms, `grip=True`" if "--grip" in flags else "")
+        + ("; the change module's threshold per stage, `stage_thresholds=True`" if "--stage-thresholds" in flags else "")
         + ("; its stage classifiers also read the arm's state, `proprio=True`" if "--proprio" in flags else "") + "); "
         f"the clone: 10 expert demonstrations (seeds from 100000); planner: population {cfg.population}, elites "
         f"{cfg.elites}, horizon {cfg.horizon}, {cfg.iterations} rounds, replanning every {cfg.replan_every} steps, "
@@ -108,6 +109,7 @@ def main() -> None:
     parser.add_argument("--grip", action="store_true", help="BODA's change module also reads the gripper's state terms (BODAConfig.grip)")
     parser.add_argument("--proprio", action="store_true", help="BODA's stage classifiers also read the arm's own state terms (BODAConfig.proprio)")
     parser.add_argument("--cache", type=Path, default=Path("runs/boda"), help="judgement.py's data and models (default runs/boda)")
+    parser.add_argument("--stage-thresholds", action="store_true", help="BODA's change module judges each stage by its own threshold (BODAConfig.stage_thresholds)")
     parser.add_argument("--alpha", type=float, default=None, help="BODA's stage-classifier threshold at run time (default: the model's, 0.9)")
     parser.add_argument("--demos", type=int, default=10, help="BODA's expert demonstrations, from judgement.py's training set of as many (default 10)")
     parser.add_argument("--out", type=Path, default=HERE)
@@ -116,7 +118,7 @@ def main() -> None:
     if set(methods) - set(METHODS):
         parser.error(f"--methods: unknown {sorted(set(methods) - set(METHODS))}; known: {', '.join(METHODS)}")
     torch.set_num_threads(1)
-    config = BODAConfig(grip=args.grip, proprio=args.proprio)
+    config = BODAConfig(grip=args.grip, proprio=args.proprio, stage_thresholds=args.stage_thresholds)
     tag = variant_tag(config) + ("" if args.demos == 10 else f"_d{args.demos}") + ("" if args.alpha is None else f"_a{args.alpha:g}")
     out = args.out / f"prior_planner{tag}.jsonl"
     rows = [json.loads(line) for line in out.read_text().splitlines()] if out.exists() else []
@@ -145,7 +147,7 @@ def main() -> None:
                     f.write(json.dumps(row) + "\n")
                 print(f"{task} {method} seed {seed}: stages {row['stage']}, success {row['success']}, BODA passes {row['boda_passes']} "
                       f"(false {row['boda_false_passes']}), fails {row['boda_fails']} ({time.perf_counter() - t0:.0f} s)", flush=True)  # fmt: skip
-    flags = (" --grip" if args.grip else "") + (" --proprio" if args.proprio else "") + ("" if args.cache == Path("runs/boda") else f" --cache {args.cache}")
+    flags = (" --grip" if args.grip else "") + (" --proprio" if args.proprio else "") + (" --stage-thresholds" if args.stage_thresholds else "") + ("" if args.cache == Path("runs/boda") else f" --cache {args.cache}")
     flags += "" if methods == list(METHODS) else f" --methods {','.join(methods)}"
     flags += ("" if args.demos == 10 else f" --demos {args.demos}") + ("" if args.alpha is None else f" --alpha {args.alpha:g}")
     md = markdown(rows, (load0, os.getloadavg()[0]), replace(CEMBCAgent.default_config(), iterations=2), flags, args.demos)
