@@ -149,7 +149,7 @@ def test_jaw_target_term_tells_a_pinch_from_an_empty_hand():
 def _sensor_checks(env):
     """Each grasp and touch check of a Tetris or Kit Assembly env, (by its contact sensors, by the contact list),
     and the largest number of contacts a pad sensor found."""
-    from stagegym.envs.abb import kernels as K
+    from stagegym.envs.abb import sensor_kernels as K
     from stagegym.envs.abb.base import AbbDeskEnv
 
     sd, ids = env.data.sensordata, env._stage_ids

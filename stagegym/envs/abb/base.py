@@ -10,7 +10,7 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
-from stagegym.envs.abb import kernels as K
+from stagegym.envs.abb import sensor_kernels as K
 from stagegym.envs.abb.robot import FINGER_PADS, FINGER_TRAVEL, HOME_QPOS, ArmController, attach_arm
 from stagegym.envs.base import StageEnv
 from stagegym.sim.assets import load_spec
@@ -276,12 +276,12 @@ class AbbDeskEnv(StageEnv):
 
 class SensorStageEnv(AbbDeskEnv):
     """An ABB task whose stage checks read contact sensors of its model (:func:`add_contact_sensor`) in compiled
-    kernels (``kernels.sensor_*``), with one set-down latch as its episode state: Tetris and Kit Assembly.
+    kernels (``sensor_kernels.sensor_*``), with one set-down latch as its episode state: Tetris and Kit Assembly.
 
     The single env runs the kernels on one-row views of its ``MjData``; the batched vector env and the planners'
     twins (``batched.SensorTrackedHooks``) run the same machine code over the rows of a ``mujoco.batch``, which
     binds ``sensordata`` for all its envs (it does not bind MuJoCo's contact list), so both track stages bit for
-    bit. A subclass names its kernels' ``sensor_kind`` (``kernels.TETRIS``, ``kernels.KIT``) and, from its
+    bit. A subclass names its kernels' ``sensor_kind`` (``sensor_kernels.TETRIS``, ``sensor_kernels.KIT``) and, from its
     ``_bind_task``, calls :meth:`_bind_sensor_stages` with the ids and constants they read.
     """
 
@@ -295,10 +295,8 @@ class SensorStageEnv(AbbDeskEnv):
 
     #: the ``MjData`` fields the stage kernels read, in the kernels' order
     STAGE_FIELDS = ("qvel", "xpos", "xquat", "xmat", "mocap_pos", "mocap_quat", "site_xpos", "site_xmat", "sensordata")
-    #: the fields the task observation kernel reads (``kernels.sensor_task_obs``)
+    #: the fields the task observation kernel reads (``sensor_kernels.sensor_task_obs``)
     TASK_OBS_FIELDS = ("qvel", "xpos", "xquat", "mocap_pos", "mocap_quat")
-    #: the slot of the set-down latch in the episode state row
-    LATCH = 0
 
     def _bind_sensor_stages(self, ids: np.ndarray, consts: np.ndarray, pinches: dict[int, tuple[int, int]]) -> None:
         """Bind the kernels' arguments: ``ids`` and ``consts`` (the task's slots in ``kernels``), and for the pinch
@@ -327,11 +325,11 @@ class SensorStageEnv(AbbDeskEnv):
     @property
     def _placed(self) -> bool:
         """Whether the object was set down while held (the latch of the last stage)."""
-        return bool(self._task_row[0, self.LATCH] > 0.5)
+        return bool(self._task_row[0, K.PLACED] > 0.5)
 
     @_placed.setter
     def _placed(self, placed: bool) -> None:
-        self._task_row[0, self.LATCH] = 1.0 if placed else 0.0
+        self._task_row[0, K.PLACED] = 1.0 if placed else 0.0
 
     def _task_extra_state(self) -> np.ndarray:
         return np.array([float(self._placed)])
@@ -349,7 +347,7 @@ class SensorStageEnv(AbbDeskEnv):
         K.sensor_task_obs(self.sensor_kind, self._row0, rows, *self._task_obs_args)
 
     # These run every step: compiled kernels on one-row views of the data, the very code the batched vector env
-    # runs on the rows of its batch (kernels.sensor_track).
+    # runs on the rows of its batch (sensor_kernels.sensor_track).
     def _pinch(self, geoms: np.ndarray) -> bool:
         pads = self._pinch_sensors.get(id(geoms))
         if pads is None:

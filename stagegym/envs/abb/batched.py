@@ -20,7 +20,9 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from stagegym.envs.abb.kernels import arm_apply, arm_obs, push_task_obs, push_track, sensor_task_obs, sensor_track
+from stagegym.envs.abb.kernels import arm_apply, arm_obs
+from stagegym.envs.abb.push_kernels import push_task_obs, push_track
+from stagegym.envs.abb.sensor_kernels import sensor_task_obs, sensor_track
 from stagegym.envs.guards import DIVERGENCE_WARNINGS
 from stagegym.envs.vector import BatchedHooks
 
@@ -116,7 +118,7 @@ class RowTrackedHooks(AbbBatchedHooks, ABC):
 
     @abstractmethod
     def track_rows(self, rows, stage, seen, completed, unstable, potential) -> None:
-        """The task's tracking kernel over the batch's ``rows`` (see ``kernels.push_track``)."""
+        """The task's tracking kernel over the batch's ``rows`` (see ``push_kernels.push_track``)."""
 
     @abstractmethod
     def task_obs_rows(self, ids: np.ndarray, out: np.ndarray) -> None:
@@ -151,9 +153,9 @@ class RowTrackedHooks(AbbBatchedHooks, ABC):
 
 class PushBatchedHooks(RowTrackedHooks):
     """Push a Ball's hooks: the arm's, plus the stage tracking and the task's observation terms of all the
-    shard's envs on the batch's rows (``kernels.push_track``)."""
+    shard's envs on the batch's rows (``push_kernels.push_track``)."""
 
-    task_width = 7  # the ball's start, the push line and the start pose (kernels.P_SX..)
+    task_width = 7  # the ball's start, the push line and the start pose (push_kernels.P_SX..)
 
     @staticmethod
     def family() -> type:
@@ -180,7 +182,7 @@ class PushBatchedHooks(RowTrackedHooks):
 class SensorTrackedHooks(RowTrackedHooks):
     """The hooks of the tasks whose stage checks read the model's contact sensors (``SensorStageEnv``: Tetris,
     Kit Assembly): the arm's, plus the stage tracking (with the set-down latch) and the task's observation terms
-    on the batch's rows (``kernels.sensor_track``, ``kernels.sensor_task_obs``)."""
+    on the batch's rows (``sensor_kernels.sensor_track``, ``sensor_kernels.sensor_task_obs``)."""
 
     task_width = 1  # the set-down latch
 

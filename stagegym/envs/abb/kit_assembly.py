@@ -5,7 +5,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from stagegym.envs.abb import kernels as K
+from stagegym.envs.abb import sensor_kernels as K
 from stagegym.envs.abb.base import (
     PAD_SLOTS,
     PROP_CONAFFINITY,
@@ -126,7 +126,7 @@ class KitAssemblyEnv(SensorStageEnv):
             contype=PROP_CONTYPE,
             conaffinity=PROP_CONAFFINITY,
         )
-        # the grasp and touch checks read these (kernels.sensor_predicate), not the contact list (see add_contact_sensor)
+        # the grasp and touch checks read these (sensor_kernels.sensor_predicate), not the contact list (see add_contact_sensor)
         for body in ("kit", "nut"):
             add_contact_sensor(spec, f"{body}_left_pad", FINGER_PADS[0], body, normals=True)
             add_contact_sensor(spec, f"{body}_right_pad", FINGER_PADS[1], body, normals=True)

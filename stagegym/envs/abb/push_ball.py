@@ -7,7 +7,7 @@ import math
 import mujoco
 import numpy as np
 
-from stagegym.envs.abb import kernels as K
+from stagegym.envs.abb import push_kernels as K
 from stagegym.envs.abb.base import PROP_CONAFFINITY, PROP_CONTYPE, AbbDeskEnv, add_target_marker, desk_task, wrap_angle
 from stagegym.envs.abb.expert import CLOSED, Phase, ScriptedExpert
 from stagegym.spec import Stage
@@ -101,7 +101,7 @@ class PushBallEnv(AbbDeskEnv):
         consts = {"TARGET_TOL": TARGET_TOL, "START_TOL": START_TOL, "RETRACT_Z": RETRACT_Z, "PUSH_Z": PUSH_Z}
         self._push_ids, self._push_consts = ids, np.array([consts[c] for c in K.P_CONSTS])
         d = self.data
-        #: one-row views of the data the stage kernels read (``stagegym.envs.abb.kernels.push_predicate``)
+        #: one-row views of the data the stage kernels read (``stagegym.envs.abb.push_kernels.push_predicate``)
         self._stage_rows = (d.qpos[None], d.qvel[None], d.xpos[None], d.mocap_pos[None], d.site_xpos[None])
         self._task_out_rows, self._row0 = self._task_out[None], np.zeros(1, dtype=np.int64)
         self.use_task_row(np.zeros((1, 7)))
@@ -109,7 +109,7 @@ class PushBallEnv(AbbDeskEnv):
         self._own_progress = type(self)._stage_progress is not PushBallEnv._stage_progress
 
     def use_task_row(self, row: np.ndarray) -> None:
-        """Keep the episode's constants (the ball's start, the push line and the start pose: ``kernels.P_SX``..)
+        """Keep the episode's constants (the ball's start, the push line and the start pose: ``push_kernels.P_SX``..)
         in ``row``, a (1, 7) array (the batched vector env passes a row of its own array; the values move along)."""
         old = self.__dict__.get("_task_row")
         if old is not None:
@@ -168,7 +168,7 @@ class PushBallEnv(AbbDeskEnv):
 
     # ---------------------------------------------------------------- stages
     # These run every step: compiled kernels on one-row views of the data, the very code the batched vector env
-    # runs on the rows of its batch (stagegym.envs.abb.kernels.push_track), so both track stages bit for bit.
+    # runs on the rows of its batch (stagegym.envs.abb.push_kernels.push_track), so both track stages bit for bit.
     def _set_push_frame(self) -> None:
         """The push line's unit vector and the start pose's x, y into the task row: fixed for an episode (start
         and target do not move), set at reset and set_state."""

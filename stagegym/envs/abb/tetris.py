@@ -5,7 +5,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from stagegym.envs.abb import kernels as K
+from stagegym.envs.abb import sensor_kernels as K
 from stagegym.envs.abb.base import (
     PAD_SLOTS,
     PROP_CONAFFINITY,
@@ -91,7 +91,7 @@ class TetrisEnv(SensorStageEnv):
                 contype=PROP_CONTYPE,
                 conaffinity=PROP_CONAFFINITY,
             )
-        # the grasp and touch checks read these (kernels.sensor_predicate), not the contact list (see add_contact_sensor)
+        # the grasp and touch checks read these (sensor_kernels.sensor_predicate), not the contact list (see add_contact_sensor)
         add_contact_sensor(spec, "tetromino_left_pad", FINGER_PADS[0], "tetromino", normals=True)
         add_contact_sensor(spec, "tetromino_right_pad", FINGER_PADS[1], "tetromino", normals=True)
         add_contact_sensor(spec, "tetromino_desk", "desk_top", "tetromino", normals=False)
